@@ -1,0 +1,359 @@
+"""ADRQN: Action-specific Deep Recurrent Q-Network (Zhu, Li, Poupart, Miao 2017), with DRQN and DDRQN."""
+
+from typing import Any, ClassVar, Literal, TypeVar
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.common.base_class import maybe_make_env
+from stable_baselines3.dqn import DQN
+from torch.nn import functional as F
+
+from sb3_adrqn.adrqn.policies import CnnLstmPolicy, MlpLstmPolicy, MultiInputLstmPolicy, RecurrentDQNPolicy
+from sb3_adrqn.common.buffers import RecurrentSequenceReplayBuffer
+from sb3_adrqn.common.type_aliases import RNNStates
+
+SelfADRQN = TypeVar("SelfADRQN", bound="ADRQN")
+
+LOSSES = ("huber", "mse")
+
+
+def paper_hyperparameters(total_timesteps: int) -> dict[str, Any]:
+    """
+    The ADRQN paper's training settings (Section 4.1 and the original ``recurrent_solver.prototxt``), as keyword
+    arguments for :class:`ADRQN`: 400k replay, ε from 1 to 0.1 over 1M steps, target network cloned every 10k
+    steps, γ = 0.99, windows of 10 steps, learning once the replay memory is full, AdaDelta (lr 0.1, ρ 0.95),
+    gradient clipping at 10, an update every step.
+
+    :param total_timesteps: The training budget, used to express "1M exploration steps" as SB3's
+        ``exploration_fraction``.
+    :return: Keyword arguments (merge your ``policy_kwargs`` into ``policy_kwargs`` of the result).
+    """
+    return dict(
+        buffer_size=400_000,
+        learning_starts=400_000,
+        batch_size=32,
+        gamma=0.99,
+        train_freq=1,
+        gradient_steps=1,
+        target_update_interval=10_000,
+        exploration_initial_eps=1.0,
+        exploration_final_eps=0.1,
+        exploration_fraction=min(1.0, 1_000_000 / total_timesteps),
+        learning_rate=0.1,
+        max_grad_norm=10.0,
+        sequence_length=10,
+        loss="mse",
+        policy_kwargs=dict(optimizer_class=th.optim.Adadelta, optimizer_kwargs=dict(rho=0.95)),
+    )
+
+
+class ADRQN(DQN):
+    """
+    Action-specific Deep Recurrent Q-Network (ADRQN).
+
+    The previous action (one-hot, embedded by a dense layer) is concatenated with the observation features; an LSTM
+    integrates the sequence of ``(a_{t-1}, o_t)`` pairs; a linear head gives the Q-values. Training uses "random
+    updates": windows of ``sequence_length`` consecutive steps from one episode, unrolled from a zero hidden state,
+    with a masked TD loss on every step. During collection the LSTM state is carried per env, advanced on every
+    step (ε-random and warm-up steps included) and reset at each env's episode start.
+
+    Paper: https://arxiv.org/abs/1704.07978. Defaults follow SB3's ``DQN`` where the paper is silent; the paper's
+    own settings are :func:`paper_hyperparameters`.
+
+    :param policy: The policy model to use (``MlpLstmPolicy``, ``CnnLstmPolicy``, ``MultiInputLstmPolicy``)
+    :param env: The environment to learn from (if registered in Gym, can be str). Action-using variants need the
+        previous action in the observation: wrap the env with :class:`~sb3_adrqn.wrappers.PrevActionWrapper`.
+    :param learning_rate: The learning rate, it can be a function of the current progress remaining (from 1 to 0)
+    :param buffer_size: Size of the replay buffer, in transitions (400k in the paper)
+    :param learning_starts: How many steps of the model to collect transitions for before learning starts
+    :param batch_size: Number of windows per gradient update
+    :param tau: The soft update coefficient ("Polyak update", between 0 and 1), default 1 for a hard update
+    :param gamma: The discount factor
+    :param train_freq: Update the model every ``train_freq`` steps. Alternatively pass a tuple of frequency and unit
+        like ``(5, "step")`` or ``(2, "episode")``.
+    :param gradient_steps: How many gradient steps to do after each rollout (``-1``: as many as env steps)
+    :param replay_buffer_class: Replay buffer class (a :class:`RecurrentSequenceReplayBuffer` subclass);
+        ``None`` selects ``RecurrentSequenceReplayBuffer``.
+    :param replay_buffer_kwargs: Keyword arguments to pass to the replay buffer on creation.
+    :param sequence_length: Length ``L`` of the training windows (10 in the paper)
+    :param target_update_interval: Update the target network every ``target_update_interval`` environment steps.
+    :param exploration_fraction: Fraction of the entire training period over which the exploration rate is reduced
+    :param exploration_initial_eps: Initial value of random action probability
+    :param exploration_final_eps: Final value of random action probability
+    :param max_grad_norm: The maximum value for the gradient clipping
+    :param loss: TD loss, ``"huber"`` (SB3's DQN default) or ``"mse"`` (the paper's squared TD error)
+    :param stats_window_size: Window size for the rollout logging, specifying the number of episodes to average
+        the reported success rate, mean episode length, and mean reward over
+    :param tensorboard_log: The log location for tensorboard (if None, no logging)
+    :param policy_kwargs: Additional arguments to be passed to the policy on creation (e.g. ``lstm_hidden_size``,
+        ``action_embedding_dim``, ``action_input``)
+    :param verbose: Verbosity level: 0 for no output, 1 for info messages, 2 for debug messages
+    :param seed: Seed for the pseudo random generators
+    :param device: Device (cpu, cuda, ...) on which the code should be run. ``"auto"`` uses the GPU if possible.
+    :param _init_setup_model: Whether or not to build the network at the creation of the instance
+    """
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
+        "MlpLstmPolicy": MlpLstmPolicy,
+        "CnnLstmPolicy": CnnLstmPolicy,
+        "MultiInputLstmPolicy": MultiInputLstmPolicy,
+    }
+    policy: RecurrentDQNPolicy
+    replay_buffer: RecurrentSequenceReplayBuffer
+    #: The ``action_input`` of the policy this class trains (subclasses DRQN and DDRQN fix it).
+    default_action_input: ClassVar[str] = "coupled"
+
+    def __init__(
+        self,
+        policy: str | type[RecurrentDQNPolicy],
+        env: GymEnv | str,
+        learning_rate: float | Schedule = 1e-4,
+        buffer_size: int = 400_000,
+        learning_starts: int = 100,
+        batch_size: int = 32,
+        tau: float = 1.0,
+        gamma: float = 0.99,
+        train_freq: int | tuple[int, str] = 4,
+        gradient_steps: int = 1,
+        replay_buffer_class: type[ReplayBuffer] | None = None,
+        replay_buffer_kwargs: dict[str, Any] | None = None,
+        sequence_length: int = 10,
+        target_update_interval: int = 10_000,
+        exploration_fraction: float = 0.1,
+        exploration_initial_eps: float = 1.0,
+        exploration_final_eps: float = 0.05,
+        max_grad_norm: float = 10,
+        loss: Literal["huber", "mse"] = "huber",
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        policy_kwargs: dict[str, Any] | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        _init_setup_model: bool = True,
+    ) -> None:
+        if env is not None:
+            env = maybe_make_env(env, verbose)
+            if not isinstance(env.action_space, spaces.Discrete):
+                raise ValueError(
+                    f"{type(self).__name__} only supports Discrete action spaces, got {env.action_space}"
+                )
+        if loss not in LOSSES:
+            raise ValueError(f"loss must be one of {LOSSES}, got {loss!r}")
+        if int(sequence_length) < 1:
+            raise ValueError(f"sequence_length must be >= 1, got {sequence_length}")
+        policy_kwargs = dict(policy_kwargs or {})
+        action_input = policy_kwargs.setdefault("action_input", self.default_action_input)
+        if type(self) is not ADRQN and action_input != self.default_action_input:
+            raise ValueError(
+                f"{type(self).__name__} uses action_input={self.default_action_input!r}; got {action_input!r}. "
+                "Use ADRQN with policy_kwargs=dict(action_input=...) to pick another variant."
+            )
+        super().__init__(
+            policy,
+            env,
+            learning_rate=learning_rate,
+            buffer_size=buffer_size,
+            learning_starts=learning_starts,
+            batch_size=batch_size,
+            tau=tau,
+            gamma=gamma,
+            train_freq=train_freq,
+            gradient_steps=gradient_steps,
+            replay_buffer_class=replay_buffer_class,
+            replay_buffer_kwargs=replay_buffer_kwargs,
+            target_update_interval=target_update_interval,
+            exploration_fraction=exploration_fraction,
+            exploration_initial_eps=exploration_initial_eps,
+            exploration_final_eps=exploration_final_eps,
+            max_grad_norm=max_grad_norm,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            policy_kwargs=policy_kwargs,
+            verbose=verbose,
+            seed=seed,
+            device=device,
+            _init_setup_model=False,
+        )
+        self.sequence_length = int(sequence_length)
+        self.loss = loss
+        self._last_lstm_states: RNNStates | None = None
+        if _init_setup_model:
+            self._setup_model()
+
+    def _setup_model(self) -> None:
+        if self.replay_buffer_class is None:
+            self.replay_buffer_class = RecurrentSequenceReplayBuffer
+        if not issubclass(self.replay_buffer_class, RecurrentSequenceReplayBuffer):
+            raise ValueError(
+                f"{type(self).__name__} trains on sequences and needs a RecurrentSequenceReplayBuffer, "
+                f"got {self.replay_buffer_class.__name__}"
+            )
+        given = self.replay_buffer_kwargs.get("sequence_length", self.sequence_length)
+        if given != self.sequence_length:
+            raise ValueError(
+                f"replay_buffer_kwargs['sequence_length']={given} contradicts sequence_length={self.sequence_length}"
+            )
+        self.replay_buffer_kwargs = {**self.replay_buffer_kwargs, "sequence_length": self.sequence_length}
+        super()._setup_model()
+
+    # -- acting --------------------------------------------------------------------------------------------------
+    def predict(  # type: ignore[override]
+        self,
+        observation: np.ndarray | dict[str, np.ndarray],
+        state: tuple[np.ndarray, ...] | None = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = False,
+    ) -> tuple[np.ndarray, RNNStates]:
+        """
+        ε-greedy action and the next LSTM state. Unlike SB3's ``DQN.predict``, the state advances on random actions
+        too (the network sees every ``(a_{t-1}, o_t)`` pair), and the ε coin is drawn per env.
+
+        :param observation: The input observation (with or without the env dimension).
+        :param state: ``(h, c)``, each shaped ``(n_layers, n_envs, hidden)``, or ``None`` for a zero state.
+        :param episode_start: ``[n_envs]``, True where an episode starts (the state is reset there).
+        :param deterministic: Greedy actions (no exploration).
+        :return: The actions and the next state.
+        """
+        actions, state = self.policy.predict(observation, state, episode_start, deterministic)
+        if not deterministic and self.exploration_rate > 0:
+            flat = np.array(actions, copy=True).reshape(-1)
+            explore = np.random.rand(flat.shape[0]) < self.exploration_rate
+            flat[explore] = np.random.randint(0, int(self.action_space.n), size=int(explore.sum()))  # type: ignore[attr-defined]
+            actions = flat.reshape(np.shape(actions))
+        return actions, state
+
+    def _sample_action(
+        self, learning_starts: int, action_noise: Any = None, n_envs: int = 1
+    ) -> tuple[np.ndarray, np.ndarray]:
+        # The state advances on every step, warm-up steps included, so that it matches the stored history.
+        actions, self._last_lstm_states = self.predict(
+            self._last_obs,  # type: ignore[arg-type]
+            state=self._last_lstm_states,
+            episode_start=self._last_episode_starts,
+            deterministic=False,
+        )
+        if self.num_timesteps < learning_starts:
+            actions = np.array([self.action_space.sample() for _ in range(n_envs)])
+        return actions, actions
+
+    def _store_transition(
+        self,
+        replay_buffer: ReplayBuffer,
+        buffer_action: np.ndarray,
+        new_obs: np.ndarray | dict[str, np.ndarray],
+        reward: np.ndarray,
+        dones: np.ndarray,
+        infos: list[dict[str, Any]],
+    ) -> None:
+        super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
+        # The next action is chosen from a fresh state in the envs that just auto-reset.
+        self._last_episode_starts = np.asarray(dones, dtype=bool)
+
+    def _setup_learn(
+        self,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        reset_num_timesteps: bool = True,
+        tb_log_name: str = "run",
+        progress_bar: bool = False,
+    ) -> Any:
+        envs_reset = reset_num_timesteps or self._last_obs is None
+        result = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
+        assert self.env is not None
+        if envs_reset:
+            # The running episodes were cut by env.reset(): close them so no window joins them to the new ones.
+            self.replay_buffer.truncate_last_trajectory()
+        shape = (self.policy.n_lstm_layers, self.env.num_envs, self.policy.lstm_state_shape[1])
+        if envs_reset or self._last_lstm_states is None or self._last_lstm_states[0].shape != shape:
+            zeros = np.zeros(shape, dtype=np.float32)
+            self._last_lstm_states = (zeros, zeros.copy())
+        return result
+
+    # -- learning ------------------------------------------------------------------------------------------------
+    def train(self, gradient_steps: int, batch_size: int = 32) -> None:
+        self.policy.set_training_mode(True)
+        self._update_learning_rate(self.policy.optimizer)
+        losses, q_means = [], []
+        length = self.sequence_length
+        for _ in range(gradient_steps):
+            data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
+            mask = data.mask
+            n_valid = mask.sum().clamp(min=1.0)
+            with th.no_grad():
+                # Q(h_t, a_t, o_{t+1}, ·; θ⁻) for t = 0..L-1: the target net over all L + 1 observations.
+                next_q = self.q_net_target.q_values_sequence(data.observations)[:, 1:].max(dim=2).values
+                target_q = data.rewards + (1.0 - data.dones) * self.gamma * next_q
+            # The online net needs only the first L observations (the LSTM is causal).
+            current_obs = _slice_time(data.observations, length)
+            current_q = self.q_net.q_values_sequence(current_obs)
+            current_q = th.gather(current_q, dim=2, index=data.actions.unsqueeze(-1)).squeeze(-1)
+            if self.loss == "huber":
+                per_step = F.smooth_l1_loss(current_q, target_q, reduction="none")
+            else:
+                per_step = F.mse_loss(current_q, target_q, reduction="none")
+            loss = (per_step * mask).sum() / n_valid
+
+            self.policy.optimizer.zero_grad()
+            loss.backward()
+            th.nn.utils.clip_grad_norm_(self.policy.parameters(), self.max_grad_norm)
+            self.policy.optimizer.step()
+            losses.append(loss.detach())
+            q_means.append((current_q.detach() * mask).sum() / n_valid)
+
+        self._n_updates += gradient_steps
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        if losses:
+            # One host sync per call, not per gradient step.
+            stats = th.stack([th.stack(losses).mean(), th.stack(q_means).mean()]).cpu().numpy()
+            self.logger.record("train/loss", float(stats[0]))
+            self.logger.record("train/q_values", float(stats[1]))
+
+    def learn(  # type: ignore[override]
+        self: SelfADRQN,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 4,
+        tb_log_name: str | None = None,
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfADRQN:
+        return super().learn(
+            total_timesteps=total_timesteps,
+            callback=callback,
+            log_interval=log_interval,
+            tb_log_name=tb_log_name or type(self).__name__,
+            reset_num_timesteps=reset_num_timesteps,
+            progress_bar=progress_bar,
+        )
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "_last_lstm_states"]
+
+
+class DRQN(ADRQN):
+    """
+    Deep Recurrent Q-Network (Hausknecht & Stone 2015): :class:`ADRQN` without the action input, the LSTM sees
+    observations only (``action_input="none"``). Works with or without ``PrevActionWrapper``.
+    """
+
+    default_action_input = "none"
+
+
+class DDRQN(ADRQN):
+    """
+    DDRQN (Foerster et al. 2016, single agent with replay, as adapted in the ADRQN paper): the action history and
+    the observations go through decoupled recurrent streams, joined before the Q head (``action_input="decoupled"``).
+    """
+
+    default_action_input = "decoupled"
+
+
+def _slice_time(obs: th.Tensor | dict[str, th.Tensor], length: int) -> th.Tensor | dict[str, th.Tensor]:
+    if isinstance(obs, dict):
+        return {key: value[:, :length] for key, value in obs.items()}
+    return obs[:, :length]

@@ -1,0 +1,368 @@
+"""Recurrent Q-networks for ADRQN (coupled action-observation LSTM), DDRQN (decoupled streams) and DRQN."""
+
+from typing import Any, Literal
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.policies import BaseModel, BasePolicy
+from stable_baselines3.common.torch_layers import (
+    BaseFeaturesExtractor,
+    CombinedExtractor,
+    FlattenExtractor,
+    create_mlp,
+)
+from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
+from torch import nn
+
+from sb3_adrqn.common.torch_layers import ActionObservationExtractor, PaperCNN
+from sb3_adrqn.common.type_aliases import RNNStates, TorchRNNStates
+
+ActionInput = Literal["coupled", "decoupled", "none"]
+ACTION_INPUTS: tuple[str, ...] = ("coupled", "decoupled", "none")
+
+
+class RecurrentQNetwork(BaseModel):
+    """
+    Recurrent action-value network: ``(a_{t-1}, o_t)`` features → LSTM → Q head.
+
+    * ``action_input="coupled"`` (ADRQN): ``[conv(o_t) | embed(a_{t-1})]`` goes through one LSTM.
+    * ``action_input="decoupled"`` (DDRQN): ``conv(o_t)`` and ``embed(a_{t-1})`` go through two LSTMs whose outputs are
+      concatenated before the head. The state is the two LSTM states concatenated along the hidden dimension.
+    * ``action_input="none"`` (DRQN): only ``conv(o_t)`` goes through the LSTM.
+
+    :param observation_space: Observation space.
+    :param action_space: Discrete action space.
+    :param features_extractor: An :class:`~sb3_adrqn.common.torch_layers.ActionObservationExtractor`.
+    :param lstm_hidden_size: Units of the (observation) LSTM.
+    :param n_lstm_layers: Stacked LSTM layers.
+    :param action_input: Which model: ``"coupled"`` (ADRQN), ``"decoupled"`` (DDRQN) or ``"none"`` (DRQN).
+    :param action_lstm_hidden_size: Units of the action LSTM of the decoupled variant.
+    :param net_arch: Hidden layers of the Q head after the LSTM (``[]``: a single linear layer, the paper's).
+    :param activation_fn: Activation of the Q head's hidden layers.
+    :param normalize_images: Whether to divide images by 255.
+    """
+
+    action_space: spaces.Discrete
+    features_extractor: ActionObservationExtractor
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Discrete,
+        features_extractor: ActionObservationExtractor,
+        lstm_hidden_size: int = 512,
+        n_lstm_layers: int = 1,
+        action_input: ActionInput = "coupled",
+        action_lstm_hidden_size: int | None = None,
+        net_arch: list[int] | None = None,
+        activation_fn: type[nn.Module] = nn.ReLU,
+        normalize_images: bool = True,
+    ) -> None:
+        super().__init__(
+            observation_space, action_space, features_extractor=features_extractor, normalize_images=normalize_images
+        )
+        self.lstm_hidden_size = lstm_hidden_size
+        self.n_lstm_layers = n_lstm_layers
+        self.action_input = action_input
+        self.net_arch = [] if net_arch is None else list(net_arch)
+        self.activation_fn = activation_fn
+        self.action_lstm_hidden_size = 0
+        obs_dim, act_dim = features_extractor.obs_features_dim, features_extractor.action_features_dim
+        if action_input == "decoupled":
+            self.action_lstm_hidden_size = action_lstm_hidden_size or lstm_hidden_size
+            self.lstm = nn.LSTM(obs_dim, lstm_hidden_size, num_layers=n_lstm_layers, batch_first=True)
+            self.action_lstm: nn.LSTM | None = nn.LSTM(
+                act_dim, self.action_lstm_hidden_size, num_layers=n_lstm_layers, batch_first=True
+            )
+        else:
+            self.lstm = nn.LSTM(obs_dim + act_dim, lstm_hidden_size, num_layers=n_lstm_layers, batch_first=True)
+            self.action_lstm = None
+        self.state_size = self.lstm_hidden_size + self.action_lstm_hidden_size
+        self.q_net = nn.Sequential(*create_mlp(self.state_size, int(action_space.n), self.net_arch, activation_fn))
+
+    @property
+    def lstm_state_shape(self) -> tuple[int, int]:
+        """``(n_layers, state_size)``: the state of one env without the env dimension."""
+        return self.n_lstm_layers, self.state_size
+
+    def initial_state(self, n_envs: int) -> TorchRNNStates:
+        """Zero hidden and cell states, each ``(n_layers, n_envs, state_size)``."""
+        zeros = th.zeros(self.n_lstm_layers, n_envs, self.state_size, device=self.device)
+        return zeros, zeros.clone()
+
+    def _recurrent(self, features: th.Tensor, state: TorchRNNStates | None) -> tuple[th.Tensor, TorchRNNStates]:
+        """Run the LSTM(s) over ``features`` ``[B, T, F]`` from ``state`` (zeros when ``None``)."""
+        if self.action_lstm is None:
+            return _run_lstm(self.lstm, features, state)
+        obs_dim, h = self.features_extractor.obs_features_dim, self.lstm_hidden_size
+        obs_state = act_state = None
+        if state is not None:
+            obs_state = (state[0][..., :h].contiguous(), state[1][..., :h].contiguous())
+            act_state = (state[0][..., h:].contiguous(), state[1][..., h:].contiguous())
+        obs_out, (obs_h, obs_c) = _run_lstm(self.lstm, features[..., :obs_dim], obs_state)
+        act_out, (act_h, act_c) = _run_lstm(self.action_lstm, features[..., obs_dim:], act_state)
+        return th.cat([obs_out, act_out], dim=-1), (th.cat([obs_h, act_h], dim=-1), th.cat([obs_c, act_c], dim=-1))
+
+    def forward(
+        self, obs: PyTorchObs, lstm_states: TorchRNNStates, episode_starts: th.Tensor
+    ) -> tuple[th.Tensor, TorchRNNStates]:
+        """
+        One step for a batch of envs (acting): the state is zeroed where ``episode_starts`` is 1, then advanced.
+
+        :param obs: Observations ``[n_envs, ...]``.
+        :param lstm_states: ``(h, c)``, each ``(n_layers, n_envs, state_size)``.
+        :param episode_starts: ``[n_envs]``, 1 where the observation is the first of an episode.
+        :return: Q-values ``[n_envs, n_actions]`` and the new state.
+        """
+        features = self.extract_features(obs, self.features_extractor)
+        keep = (1.0 - episode_starts.float()).view(1, -1, 1)
+        state = (lstm_states[0] * keep, lstm_states[1] * keep)
+        latent, new_state = self._recurrent(features.unsqueeze(1), state)
+        return self.q_net(latent.squeeze(1)), new_state
+
+    def q_values_sequence(self, obs: PyTorchObs, lstm_states: TorchRNNStates | None = None) -> th.Tensor:
+        """
+        Q-values for whole sequences (training), one ``nn.LSTM`` call over all steps.
+
+        :param obs: Observations ``[B, T, ...]`` (a dict of such tensors for Dict spaces).
+        :param lstm_states: Initial state, zeros when ``None`` (the paper's random updates).
+        :return: Q-values ``[B, T, n_actions]``.
+        """
+        first = obs[next(iter(obs))] if isinstance(obs, dict) else obs
+        batch, steps = first.shape[:2]
+        flat = {k: v.reshape(batch * steps, *v.shape[2:]) for k, v in obs.items()} if isinstance(obs, dict) else None
+        features = self.extract_features(flat if flat is not None else obs.reshape(batch * steps, *obs.shape[2:]),
+                                         self.features_extractor)  # type: ignore[union-attr]
+        latent, _ = self._recurrent(features.reshape(batch, steps, -1), lstm_states)
+        return self.q_net(latent)
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        data.update(
+            dict(
+                features_extractor=self.features_extractor,
+                lstm_hidden_size=self.lstm_hidden_size,
+                n_lstm_layers=self.n_lstm_layers,
+                action_input=self.action_input,
+                action_lstm_hidden_size=self.action_lstm_hidden_size or None,
+                net_arch=self.net_arch,
+                activation_fn=self.activation_fn,
+            )
+        )
+        return data
+
+
+def _run_lstm(lstm: nn.LSTM, features: th.Tensor, state: TorchRNNStates | None) -> tuple[th.Tensor, TorchRNNStates]:
+    out, (h, c) = lstm(features, state)
+    return out, (h, c)
+
+
+class RecurrentDQNPolicy(BasePolicy):
+    """
+    Policy for ADRQN/DRQN/DDRQN: an online :class:`RecurrentQNetwork` and its target network.
+
+    :param observation_space: Observation space. Action-using variants need the ``"prev_action"`` key that
+        :class:`~sb3_adrqn.wrappers.PrevActionWrapper` adds.
+    :param action_space: Discrete action space.
+    :param lr_schedule: Learning rate schedule.
+    :param net_arch: Hidden layers of the Q head after the LSTM (default ``[]``: one linear layer, as in the paper).
+    :param activation_fn: Activation function of the head and of the action embedding.
+    :param features_extractor_class: Extractor for the observation part of the input (the previous action is
+        embedded separately).
+    :param features_extractor_kwargs: Keyword arguments for ``features_extractor_class``.
+    :param normalize_images: Whether to divide images by 255.
+    :param optimizer_class: Optimizer, ``th.optim.Adam`` by default.
+    :param optimizer_kwargs: Extra optimizer keyword arguments (not the learning rate).
+    :param lstm_hidden_size: LSTM units (512 in the paper).
+    :param n_lstm_layers: Stacked LSTM layers.
+    :param action_embedding_dim: Units of the dense embedding of the one-hot previous action (512 in the paper).
+    :param action_input: ``"coupled"`` (ADRQN, default), ``"decoupled"`` (DDRQN) or ``"none"`` (DRQN).
+    :param action_lstm_hidden_size: Units of the action LSTM of the decoupled variant (default: ``lstm_hidden_size``).
+    """
+
+    q_net: RecurrentQNetwork
+    q_net_target: RecurrentQNetwork
+    action_space: spaces.Discrete
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Discrete,
+        lr_schedule: Schedule,
+        net_arch: list[int] | None = None,
+        activation_fn: type[nn.Module] = nn.ReLU,
+        features_extractor_class: type[BaseFeaturesExtractor] = FlattenExtractor,
+        features_extractor_kwargs: dict[str, Any] | None = None,
+        normalize_images: bool = True,
+        optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
+        optimizer_kwargs: dict[str, Any] | None = None,
+        lstm_hidden_size: int = 512,
+        n_lstm_layers: int = 1,
+        action_embedding_dim: int = 512,
+        action_input: ActionInput = "coupled",
+        action_lstm_hidden_size: int | None = None,
+    ) -> None:
+        if not isinstance(action_space, spaces.Discrete):
+            raise ValueError(f"RecurrentDQNPolicy needs a Discrete action space, got {action_space}")
+        if action_input not in ACTION_INPUTS:
+            raise ValueError(f"action_input must be one of {ACTION_INPUTS}, got {action_input!r}")
+        for name, value in (("lstm_hidden_size", lstm_hidden_size), ("n_lstm_layers", n_lstm_layers)):
+            if int(value) < 1:
+                raise ValueError(f"{name} must be >= 1, got {value}")
+        super().__init__(
+            observation_space,
+            action_space,
+            features_extractor_class,
+            features_extractor_kwargs,
+            optimizer_class=optimizer_class,
+            optimizer_kwargs=optimizer_kwargs,
+            normalize_images=normalize_images,
+        )
+        self.net_arch = [] if net_arch is None else list(net_arch)
+        self.activation_fn = activation_fn
+        self.lstm_hidden_size = lstm_hidden_size
+        self.n_lstm_layers = n_lstm_layers
+        self.action_embedding_dim = action_embedding_dim
+        self.action_input = action_input
+        self.action_lstm_hidden_size = action_lstm_hidden_size
+        self._build(lr_schedule)
+
+    def _make_features_extractor(self) -> ActionObservationExtractor:
+        return ActionObservationExtractor(
+            self.observation_space,
+            obs_extractor_class=self.features_extractor_class,
+            obs_extractor_kwargs=self.features_extractor_kwargs,
+            action_embedding_dim=self.action_embedding_dim,
+            use_prev_action=self.action_input != "none",
+            activation_fn=self.activation_fn,
+        )
+
+    def _build(self, lr_schedule: Schedule) -> None:
+        self.q_net = self.make_q_net()
+        self.q_net_target = self.make_q_net()
+        self.q_net_target.load_state_dict(self.q_net.state_dict())
+        self.q_net_target.set_training_mode(False)
+        self.optimizer = self.optimizer_class(  # type: ignore[call-arg]
+            self.q_net.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs
+        )
+
+    def make_q_net(self) -> RecurrentQNetwork:
+        """A new network with its own features extractor."""
+        return RecurrentQNetwork(
+            self.observation_space,
+            self.action_space,
+            features_extractor=self._make_features_extractor(),
+            lstm_hidden_size=self.lstm_hidden_size,
+            n_lstm_layers=self.n_lstm_layers,
+            action_input=self.action_input,
+            action_lstm_hidden_size=self.action_lstm_hidden_size,
+            net_arch=self.net_arch,
+            activation_fn=self.activation_fn,
+            normalize_images=self.normalize_images,
+        ).to(self.device)
+
+    @property
+    def lstm_state_shape(self) -> tuple[int, int]:
+        """``(n_layers, state_size)`` of one env's hidden (and cell) state."""
+        return self.q_net.lstm_state_shape
+
+    def forward(  # type: ignore[override]
+        self, obs: PyTorchObs, lstm_states: TorchRNNStates, episode_starts: th.Tensor, deterministic: bool = True
+    ) -> tuple[th.Tensor, TorchRNNStates]:
+        return self._predict(obs, lstm_states, episode_starts, deterministic)
+
+    def _predict(  # type: ignore[override]
+        self, observation: PyTorchObs, lstm_states: TorchRNNStates, episode_starts: th.Tensor, deterministic: bool = True
+    ) -> tuple[th.Tensor, TorchRNNStates]:
+        q_values, states = self.q_net(observation, lstm_states, episode_starts)
+        return q_values.argmax(dim=1).reshape(-1), states
+
+    def predict(
+        self,
+        observation: np.ndarray | dict[str, np.ndarray],
+        state: tuple[np.ndarray, ...] | None = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = False,
+    ) -> tuple[np.ndarray, RNNStates]:
+        """
+        Greedy action and next LSTM state, with sb3-contrib's recurrent signature.
+
+        :param observation: Observation(s), with or without the env dimension.
+        :param state: ``(h, c)``, each ``(n_layers, n_envs, state_size)``; zeros when ``None``.
+        :param episode_start: ``[n_envs]``, True where the observation starts an episode (state reset).
+        :param deterministic: Unused (the policy is greedy); exploration lives in ``ADRQN.predict``.
+        :return: Actions and the next state.
+        """
+        self.set_training_mode(False)
+        obs_tensor, vectorized_env = self.obs_to_tensor(observation)
+        first = obs_tensor[next(iter(obs_tensor))] if isinstance(obs_tensor, dict) else obs_tensor
+        n_envs = first.shape[0]
+        if state is None:
+            zeros = np.zeros((self.n_lstm_layers, n_envs, self.lstm_state_shape[1]), dtype=np.float32)
+            state = (zeros, zeros)
+        expected = (self.n_lstm_layers, n_envs, self.lstm_state_shape[1])
+        if tuple(np.shape(state[0])) != expected or tuple(np.shape(state[1])) != expected:
+            raise ValueError(
+                f"state must be a tuple (h, c) of arrays shaped {expected} (n_layers, n_envs, hidden), "
+                f"got {[np.shape(s) for s in state]}"
+            )
+        if episode_start is None:
+            episode_start = np.zeros(n_envs, dtype=bool)
+        with th.no_grad():
+            states = (
+                th.as_tensor(np.asarray(state[0]), dtype=th.float32, device=self.device),
+                th.as_tensor(np.asarray(state[1]), dtype=th.float32, device=self.device),
+            )
+            starts = th.as_tensor(np.asarray(episode_start).reshape(n_envs), dtype=th.float32, device=self.device)
+            actions, states = self._predict(obs_tensor, states, starts, deterministic)
+        actions_np = actions.cpu().numpy()
+        if not vectorized_env:
+            actions_np = actions_np.squeeze(axis=0)
+        return actions_np, (states[0].cpu().numpy(), states[1].cpu().numpy())
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        data.update(
+            dict(
+                net_arch=self.net_arch,
+                activation_fn=self.activation_fn,
+                lr_schedule=self._dummy_schedule,
+                optimizer_class=self.optimizer_class,
+                optimizer_kwargs=self.optimizer_kwargs,
+                features_extractor_class=self.features_extractor_class,
+                features_extractor_kwargs=self.features_extractor_kwargs,
+                lstm_hidden_size=self.lstm_hidden_size,
+                n_lstm_layers=self.n_lstm_layers,
+                action_embedding_dim=self.action_embedding_dim,
+                action_input=self.action_input,
+                action_lstm_hidden_size=self.action_lstm_hidden_size,
+            )
+        )
+        return data
+
+    def set_training_mode(self, mode: bool) -> None:
+        self.q_net.set_training_mode(mode)
+        self.training = mode
+
+
+MlpLstmPolicy = RecurrentDQNPolicy
+
+
+class CnnLstmPolicy(RecurrentDQNPolicy):
+    """
+    :class:`RecurrentDQNPolicy` for image observations: the paper's CNN (:class:`~sb3_adrqn.common.torch_layers.PaperCNN`,
+    3136 features for 84×84 frames) as the observation extractor.
+    """
+
+    def __init__(self, *args: Any, features_extractor_class: type[BaseFeaturesExtractor] = PaperCNN, **kwargs: Any) -> None:
+        super().__init__(*args, features_extractor_class=features_extractor_class, **kwargs)
+
+
+class MultiInputLstmPolicy(RecurrentDQNPolicy):
+    """:class:`RecurrentDQNPolicy` for Dict observations with several keys besides ``"prev_action"``."""
+
+    def __init__(
+        self, *args: Any, features_extractor_class: type[BaseFeaturesExtractor] = CombinedExtractor, **kwargs: Any
+    ) -> None:
+        super().__init__(*args, features_extractor_class=features_extractor_class, **kwargs)

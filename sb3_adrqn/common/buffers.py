@@ -1,0 +1,296 @@
+"""Episode-aware replay that samples fixed-length windows of consecutive transitions ("random updates")."""
+
+import warnings
+from typing import Any
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.buffers import BaseBuffer, ReplayBuffer
+from stable_baselines3.common.vec_env import VecNormalize
+
+from sb3_adrqn.common.type_aliases import RecurrentSequenceReplayBufferSamples
+
+try:
+    import psutil
+except ImportError:  # pragma: no cover
+    psutil = None
+
+ObsArray = np.ndarray | dict[str, np.ndarray]
+
+
+def _map(fn, obs: Any) -> Any:
+    """Apply ``fn`` to an array or to every array of a dict of arrays."""
+    if isinstance(obs, dict):
+        return {key: fn(value, key) for key, value in obs.items()}
+    return fn(obs, None)
+
+
+class RecurrentSequenceReplayBuffer(ReplayBuffer):
+    """
+    Replay buffer for recurrent Q-learning: it stores transitions per env in SB3's ``(buffer_size // n_envs, n_envs,
+    ...)`` layout and samples windows of ``sequence_length`` consecutive steps of one episode of one env.
+
+    Memory: each observation is stored once. The next observation of step ``t`` is the observation stored at
+    ``t + 1``; the latest next observation of a running episode is written ahead into the slot at the write head,
+    and the terminal observations that VecEnv auto-reset replaces by a reset observation are kept in a small side
+    store. Per transition this costs about one observation (vs two for SB3's default ``ReplayBuffer``).
+
+    Sampling (vectorised, with replacement): a start ``(t, env)`` is drawn uniformly among the stored transitions;
+    the window covers ``t .. t + L - 1`` and is cut (masked, zero padded) after the first episode end and at the
+    write head, so a window never mixes two episodes or two envs and never reads data not yet written.
+    Time-limit truncations (``info["TimeLimit.truncated"]``) end the window but are bootstrapped, not terminal.
+
+    :param buffer_size: Max number of transitions (over all envs).
+    :param observation_space: Observation space (``Box`` or ``Dict``, e.g. from ``PrevActionWrapper``).
+    :param action_space: Action space (``Discrete``).
+    :param device: PyTorch device for the sampled tensors.
+    :param n_envs: Number of parallel environments.
+    :param optimize_memory_usage: Accepted for SB3 compatibility; observations are always stored once.
+    :param handle_timeout_termination: Bootstrap through time-limit truncations (SB3's semantics).
+    :param sequence_length: Length ``L`` of the sampled windows.
+    """
+
+    observations: ObsArray  # type: ignore[assignment]
+
+    def __init__(
+        self,
+        buffer_size: int,
+        observation_space: spaces.Space,
+        action_space: spaces.Space,
+        device: th.device | str = "auto",
+        n_envs: int = 1,
+        optimize_memory_usage: bool = False,
+        handle_timeout_termination: bool = True,
+        sequence_length: int = 10,
+    ) -> None:
+        # ReplayBuffer.__init__ would allocate a second copy of the observations (next_observations) and does
+        # not support Dict spaces: set up the common fields from BaseBuffer and allocate our own storage.
+        BaseBuffer.__init__(self, buffer_size, observation_space, action_space, device, n_envs=n_envs)
+        if not isinstance(action_space, spaces.Discrete):
+            raise ValueError(f"RecurrentSequenceReplayBuffer needs a Discrete action space, got {action_space}")
+        if isinstance(observation_space, spaces.Dict) and any(
+            isinstance(sub, spaces.Dict) for sub in observation_space.spaces.values()
+        ):
+            raise ValueError(f"Nested Dict observation spaces are not supported: {observation_space}")
+        sequence_length = int(sequence_length)
+        if sequence_length < 1:
+            raise ValueError(f"sequence_length must be >= 1, got {sequence_length}")
+        self.buffer_size = max(buffer_size // n_envs, 1)
+        if sequence_length + 1 > self.buffer_size:
+            raise ValueError(
+                f"sequence_length={sequence_length} is longer than the buffer can hold per env: "
+                f"buffer_size // n_envs = {buffer_size} // {n_envs} = {self.buffer_size} slots, "
+                f"which must be at least sequence_length + 1"
+            )
+        self.sequence_length = sequence_length
+        self.optimize_memory_usage = optimize_memory_usage
+        self.handle_timeout_termination = handle_timeout_termination
+
+        size, n = self.buffer_size, self.n_envs
+        self.observations = _map(lambda _, key: np.zeros((size, n, *self._space(key).shape), self._space(key).dtype), self._keys())
+        self.actions = np.zeros((size, n), dtype=np.int64)
+        self.rewards = np.zeros((size, n), dtype=np.float32)
+        # SB3 semantics: ``dones`` marks every episode end, ``timeouts`` those that were time-limit truncations.
+        self.dones = np.zeros((size, n), dtype=np.float32)
+        self.timeouts = np.zeros((size, n), dtype=np.float32)
+        # Side store for terminal observations: slot index per (t, env), -1 when step t did not end an episode.
+        self.terminal_slot = np.full((size, n), -1, dtype=np.int64)
+        self.terminal_observations: ObsArray = _map(
+            lambda _, key: np.zeros((0, *self._space(key).shape), self._space(key).dtype), self._keys()
+        )
+        self._free_slots: list[int] = []
+
+        if psutil is not None:
+            per_step = sum(a.nbytes for a in self._obs_arrays(self.observations)) + 5 * self.rewards.nbytes
+            if per_step > psutil.virtual_memory().available:
+                warnings.warn(
+                    "This system does not have apparently enough memory to store the complete replay buffer "
+                    f"{per_step / 1e9:.2f}GB > {psutil.virtual_memory().available / 1e9:.2f}GB"
+                )
+
+    # -- helpers -------------------------------------------------------------------------------------------------
+    def _keys(self) -> Any:
+        """A template (``None`` or a dict of ``None``) with the structure of the observations."""
+        if isinstance(self.observation_space, spaces.Dict):
+            return {key: None for key in self.observation_space.spaces}
+        return None
+
+    def _space(self, key: str | None) -> spaces.Space:
+        return self.observation_space if key is None else self.observation_space.spaces[key]  # type: ignore[index]
+
+    @staticmethod
+    def _obs_arrays(obs: Any) -> list[np.ndarray]:
+        return list(obs.values()) if isinstance(obs, dict) else [obs]
+
+    def _reshape_obs(self, obs: ObsArray) -> ObsArray:
+        return _map(lambda _, key: np.asarray(_get(obs, key)).reshape((self.n_envs, *self._space(key).shape)), self._keys())
+
+    def _alloc_terminal_slots(self, count: int) -> np.ndarray:
+        """Take ``count`` free slots of the terminal-observation store, growing it (doubling) when needed."""
+        if len(self._free_slots) < count:
+            old = self._obs_arrays(self.terminal_observations)[0].shape[0]
+            new = max(2 * old, old + count, 16)
+
+            def grow(arr: np.ndarray, _key: str | None) -> np.ndarray:
+                bigger = np.zeros((new, *arr.shape[1:]), dtype=arr.dtype)
+                bigger[:old] = arr
+                return bigger
+
+            self.terminal_observations = _map(grow, self.terminal_observations)
+            self._free_slots.extend(range(new - 1, old - 1, -1))
+        slots = [self._free_slots.pop() for _ in range(count)]
+        return np.asarray(slots, dtype=np.int64)
+
+    @staticmethod
+    def _check_finite(name: str, value: Any) -> None:
+        for arr in RecurrentSequenceReplayBuffer._obs_arrays(value):
+            if np.issubdtype(arr.dtype, np.floating) and not np.all(np.isfinite(arr)):
+                raise ValueError(f"Non-finite {name} (NaN or inf) reached the replay buffer: {arr}")
+
+    # -- writing -------------------------------------------------------------------------------------------------
+    def add(  # type: ignore[override]
+        self,
+        obs: ObsArray,
+        next_obs: ObsArray,
+        action: np.ndarray,
+        reward: np.ndarray,
+        done: np.ndarray,
+        infos: list[dict[str, Any]],
+    ) -> None:
+        """
+        Store one step of every env. ``next_obs`` follows SB3's convention: for envs whose episode ended, it holds
+        the terminal observation (``infos[i]["terminal_observation"]``), not the reset observation.
+        """
+        obs, next_obs = self._reshape_obs(obs), self._reshape_obs(next_obs)
+        reward = np.asarray(reward, dtype=np.float32).reshape(self.n_envs)
+        self._check_finite("observation", obs)
+        self._check_finite("next observation", next_obs)
+        self._check_finite("reward", reward)
+        done = np.asarray(done, dtype=bool).reshape(self.n_envs)
+        pos, nxt = self.pos, (self.pos + 1) % self.buffer_size
+
+        # The transitions being overwritten give their terminal observations back.
+        old_slots = self.terminal_slot[pos]
+        self._free_slots.extend(old_slots[old_slots >= 0].tolist())
+        self.terminal_slot[pos] = -1
+
+        def write(arr: np.ndarray, key: str | None) -> None:
+            arr[pos] = _get(obs, key)
+            # Write the next observation ahead so that windows can reach the write head.
+            arr[nxt, ~done] = _get(next_obs, key)[~done]
+
+        _map(write, self.observations)
+        self.actions[pos] = np.asarray(action).reshape(self.n_envs)
+        self.rewards[pos] = reward
+        self.dones[pos] = done
+        if self.handle_timeout_termination:
+            self.timeouts[pos] = [info.get("TimeLimit.truncated", False) for info in infos]
+
+        ended = np.flatnonzero(done)
+        if ended.size:
+            slots = self._alloc_terminal_slots(ended.size)
+            self.terminal_slot[pos, ended] = slots
+
+            def store(arr: np.ndarray, key: str | None) -> None:
+                arr[slots] = _get(next_obs, key)[ended]
+
+            _map(store, self.terminal_observations)
+
+        self.pos = nxt
+        if self.pos == 0:
+            self.full = True
+
+    def truncate_last_trajectory(self) -> None:
+        """
+        End the running episode of every env at the last stored step (as a time-limit truncation, bootstrapped from
+        its already stored next observation). Called when ``learn()`` resets the envs, so that no window joins the
+        interrupted episode with the next one.
+        """
+        if self.size() == 0:
+            return
+        last = (self.pos - 1) % self.buffer_size
+        open_envs = np.flatnonzero(self.dones[last] == 0)
+        if open_envs.size == 0:
+            return
+        slots = self._alloc_terminal_slots(open_envs.size)
+
+        def store(term: np.ndarray, key: str | None) -> None:
+            term[slots] = _get(self.observations, key)[self.pos, open_envs]
+
+        _map(store, self.terminal_observations)
+        self.terminal_slot[last, open_envs] = slots
+        self.dones[last, open_envs] = 1.0
+        self.timeouts[last, open_envs] = 1.0
+
+    # -- sampling ------------------------------------------------------------------------------------------------
+    def sample(  # type: ignore[override]
+        self, batch_size: int, env: VecNormalize | None = None
+    ) -> RecurrentSequenceReplayBufferSamples:
+        """
+        Sample ``batch_size`` windows (with replacement).
+
+        :param batch_size: Number of windows ``B``.
+        :param env: Associated VecNormalize env, to normalize observations and rewards.
+        :return: Observations ``[B, L + 1, ...]`` and actions, rewards, dones, mask ``[B, L]``.
+        """
+        if self.size() == 0:
+            raise ValueError("Cannot sample from an empty replay buffer")
+        if self.full:
+            # Every slot but the write head, whose observation already holds the next observation of the last step.
+            starts = (self.pos + 1 + np.random.randint(0, self.buffer_size - 1, size=batch_size)) % self.buffer_size
+        else:
+            starts = np.random.randint(0, self.pos, size=batch_size)
+        env_indices = np.random.randint(0, self.n_envs, size=batch_size)
+        return self._get_windows(starts, env_indices, env)
+
+    def _window_mask(self, starts: np.ndarray, env_indices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Time indices ``[B, L]`` of each window and the mask of its real steps."""
+        offsets = np.arange(self.sequence_length)
+        time_idx = (starts[:, None] + offsets) % self.buffer_size
+        written = (self.pos - starts) % self.buffer_size if self.full else self.pos - starts
+        ends = self.dones[time_idx, env_indices[:, None]] > 0
+        ended_before = (np.cumsum(ends, axis=1) - ends) > 0
+        mask = (offsets[None, :] < written[:, None]) & ~ended_before
+        return time_idx, mask
+
+    def _get_windows(
+        self, starts: np.ndarray, env_indices: np.ndarray, env: VecNormalize | None = None
+    ) -> RecurrentSequenceReplayBufferSamples:
+        batch_size, seq_len = starts.shape[0], self.sequence_length
+        time_idx, mask = self._window_mask(starts, env_indices)
+        env_col = env_indices[:, None]
+        rows = np.arange(batch_size)
+        last = mask.sum(axis=1) - 1  # index of the last real step (>= 0: the start itself is always real)
+        last_t = time_idx[rows, last]
+        obs_time_idx = (starts[:, None] + np.arange(seq_len + 1)) % self.buffer_size
+        # Observation positions used: the real steps and the next observation of the last one.
+        obs_mask = np.concatenate([mask, np.zeros((batch_size, 1), dtype=bool)], axis=1)
+        obs_mask[rows, last + 1] = True
+        term_rows = np.flatnonzero(self.dones[last_t, env_indices] > 0)
+        term_slots = self.terminal_slot[last_t[term_rows], env_indices[term_rows]]
+
+        def gather(arr: np.ndarray, key: str | None) -> np.ndarray:
+            out = arr[obs_time_idx, env_col]
+            out[~obs_mask] = 0
+            out[term_rows, last[term_rows] + 1] = _get(self.terminal_observations, key)[term_slots]
+            return out
+
+        observations = self._normalize_obs(_map(gather, self.observations), env)
+        actions = np.where(mask, self.actions[time_idx, env_col], 0)
+        rewards = np.where(mask, self._normalize_reward(self.rewards[time_idx, env_col], env), 0.0)
+        dones = self.dones[time_idx, env_col]
+        if self.handle_timeout_termination:
+            dones = dones * (1.0 - self.timeouts[time_idx, env_col])
+        dones = np.where(mask, dones, 0.0)
+        return RecurrentSequenceReplayBufferSamples(
+            observations=_map(lambda arr, _: self.to_torch(arr, copy=False), observations),
+            actions=self.to_torch(actions, copy=False).long(),
+            rewards=self.to_torch(rewards.astype(np.float32), copy=False),
+            dones=self.to_torch(dones.astype(np.float32), copy=False),
+            mask=self.to_torch(mask.astype(np.float32), copy=False),
+        )
+
+
+def _get(obs: Any, key: str | None) -> Any:
+    return obs if key is None else obs[key]

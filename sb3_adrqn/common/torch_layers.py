@@ -1,0 +1,145 @@
+"""Feature extractors: the paper's convolutional trunk and the (previous action, observation) pair encoder."""
+
+from typing import Any
+
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.preprocessing import is_image_space
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+from torch import nn
+
+from sb3_adrqn.wrappers import OBS_KEY, PREV_ACTION_KEY
+
+#: The convolutions of the ADRQN/DRQN/Nature-DQN network: (out_channels, kernel_size, stride).
+PAPER_CONV_LAYERS: tuple[tuple[int, int, int], ...] = ((32, 8, 4), (64, 4, 2), (64, 3, 1))
+
+
+class PaperCNN(BaseFeaturesExtractor):
+    """
+    The convolutional part of the ADRQN network (paper Fig. 1): 32×8×8/4, 64×4×4/2, 64×3×3/1, each followed by
+    ReLU, flattened (3136 features for an 84×84 frame). Unlike SB3's ``NatureCNN`` there is no dense layer after the
+    convolutions: the LSTM consumes the flattened maps directly.
+
+    :param observation_space: Image observation space (channel-first after SB3's ``VecTransposeImage``).
+    :param conv_layers: ``(out_channels, kernel_size, stride)`` per layer; pass smaller kernels for small frames
+        such as MinAtar's 10×10.
+    :param normalized_image: Whether the image is already normalized (skips the uint8 image check).
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Box,
+        conv_layers: list[tuple[int, int, int]] | tuple[tuple[int, int, int], ...] = PAPER_CONV_LAYERS,
+        normalized_image: bool = False,
+    ) -> None:
+        if not isinstance(observation_space, spaces.Box) or len(observation_space.shape) != 3:
+            raise ValueError(f"PaperCNN needs a 3-D image observation space (C, H, W), got {observation_space}")
+        if not normalized_image and not is_image_space(observation_space, check_channels=False):
+            raise ValueError(
+                f"PaperCNN expects a uint8 image space with values in [0, 255], got {observation_space}. "
+                "Use MlpLstmPolicy for vector observations or pass normalized_image=True."
+            )
+        layers: list[nn.Module] = []
+        in_channels = observation_space.shape[0]
+        for out_channels, kernel_size, stride in conv_layers:
+            layers += [nn.Conv2d(in_channels, out_channels, kernel_size=kernel_size, stride=stride), nn.ReLU()]
+            in_channels = out_channels
+        layers.append(nn.Flatten())
+        cnn = nn.Sequential(*layers)
+        with th.no_grad():
+            try:
+                n_flatten = cnn(th.zeros(1, *observation_space.shape)).shape[1]
+            except RuntimeError as exc:
+                raise ValueError(
+                    f"The convolutions {list(conv_layers)} do not fit frames of shape {observation_space.shape}; "
+                    "pass smaller kernels with features_extractor_kwargs=dict(conv_layers=[...])"
+                ) from exc
+        super().__init__(observation_space, int(n_flatten))
+        self.cnn = cnn
+
+    def forward(self, observations: th.Tensor) -> th.Tensor:
+        return self.cnn(observations)
+
+
+def split_observation_space(observation_space: spaces.Space) -> tuple[spaces.Space, spaces.Discrete | None]:
+    """
+    Split an observation space into its observation part and its previous-action part.
+
+    ``Dict({"obs": X, "prev_action": Discrete(n)})`` (what :class:`~sb3_adrqn.wrappers.PrevActionWrapper` makes)
+    gives ``(X, Discrete(n))``; a Dict with other keys gives ``(Dict(other keys), Discrete(n))``; a space without the
+    ``"prev_action"`` key gives ``(space, None)``.
+    """
+    if isinstance(observation_space, spaces.Dict) and PREV_ACTION_KEY in observation_space.spaces:
+        prev_space = observation_space.spaces[PREV_ACTION_KEY]
+        if not isinstance(prev_space, spaces.Discrete):
+            raise ValueError(f"'{PREV_ACTION_KEY}' must be a Discrete space, got {prev_space}")
+        rest = {k: v for k, v in observation_space.spaces.items() if k != PREV_ACTION_KEY}
+        if not rest:
+            raise ValueError(f"The observation space {observation_space} has no observation besides the previous action")
+        if list(rest) == [OBS_KEY]:
+            return rest[OBS_KEY], prev_space
+        return spaces.Dict(rest), prev_space
+    return observation_space, None
+
+
+class ActionObservationExtractor(BaseFeaturesExtractor):
+    """
+    Encode an ``(a_{t-1}, o_t)`` pair: observation features from ``obs_extractor_class``, concatenated with the
+    one-hot previous action embedded by a dense layer (512 units in the paper, to balance the 3136 conv features).
+
+    The output is ``[obs_features | action_features]``; ``obs_features_dim`` and ``action_features_dim`` give the
+    split, which the decoupled (DDRQN) variant uses to route the two parts to separate LSTMs.
+
+    :param observation_space: The policy's observation space (see :func:`split_observation_space`).
+    :param obs_extractor_class: Extractor for the observation part (``PaperCNN``, ``FlattenExtractor``,
+        ``CombinedExtractor``...).
+    :param obs_extractor_kwargs: Keyword arguments for ``obs_extractor_class``.
+    :param action_embedding_dim: Units of the previous-action embedding.
+    :param use_prev_action: ``False`` for DRQN: the previous action (if present) is ignored.
+    :param activation_fn: Activation after the action embedding.
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        obs_extractor_class: type[BaseFeaturesExtractor],
+        obs_extractor_kwargs: dict[str, Any] | None = None,
+        action_embedding_dim: int = 512,
+        use_prev_action: bool = True,
+        activation_fn: type[nn.Module] = nn.ReLU,
+    ) -> None:
+        obs_space, prev_space = split_observation_space(observation_space)
+        if use_prev_action and prev_space is None:
+            raise ValueError(
+                "This variant feeds the previous action to the network, but the observation space has no "
+                f"'{PREV_ACTION_KEY}' key: {observation_space}. Wrap the env with sb3_adrqn.wrappers.PrevActionWrapper "
+                "(outside FlickerObservation), or use action_input='none' (DRQN)."
+            )
+        obs_extractor = obs_extractor_class(obs_space, **(obs_extractor_kwargs or {}))
+        action_features_dim = action_embedding_dim if use_prev_action else 0
+        super().__init__(observation_space, obs_extractor.features_dim + action_features_dim)
+        self.obs_extractor = obs_extractor
+        self.obs_features_dim = obs_extractor.features_dim
+        self.action_features_dim = action_features_dim
+        self._obs_keys = list(obs_space.spaces) if isinstance(obs_space, spaces.Dict) else None
+        self._has_prev_action = prev_space is not None
+        self._nested = self._has_prev_action and self._obs_keys is None
+        self.action_embedding = (
+            nn.Sequential(nn.Linear(int(prev_space.n), action_embedding_dim), activation_fn())
+            if use_prev_action and prev_space is not None
+            else None
+        )
+
+    def forward(self, observations: th.Tensor | dict[str, th.Tensor]) -> th.Tensor:
+        if not self._has_prev_action:
+            obs = observations
+        elif self._nested:
+            obs = observations[OBS_KEY]  # type: ignore[index]
+        else:
+            obs = {key: observations[key] for key in self._obs_keys}  # type: ignore[index, union-attr]
+        obs_features = self.obs_extractor(obs)
+        if self.action_embedding is None:
+            return obs_features
+        prev_action = observations[PREV_ACTION_KEY]  # type: ignore[index]  # one-hot from SB3's preprocess_obs
+        action_features = self.action_embedding(prev_action.reshape(prev_action.shape[0], -1))
+        return th.cat([obs_features, action_features], dim=1)

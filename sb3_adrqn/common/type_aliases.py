@@ -1,0 +1,34 @@
+"""Named tuples and aliases shared by the buffer, the policy and the algorithm."""
+
+from typing import NamedTuple
+
+import numpy as np
+import torch as th
+from stable_baselines3.common.type_aliases import TensorDict
+
+#: Hidden and cell state of the LSTM(s) as numpy arrays, each shaped ``(n_layers, n_envs, hidden)``,
+#: the same convention as sb3-contrib's RecurrentPPO ``predict``.
+RNNStates = tuple[np.ndarray, np.ndarray]
+
+#: The same state as torch tensors.
+TorchRNNStates = tuple[th.Tensor, th.Tensor]
+
+
+class RecurrentSequenceReplayBufferSamples(NamedTuple):
+    """
+    A batch of ``B`` windows of ``L`` consecutive transitions from one episode of one env.
+
+    :param observations: ``L + 1`` observations per window, shaped ``[B, L + 1, ...]`` (a dict of such tensors for
+        Dict spaces). Position ``k + 1`` is the next observation of step ``k``; when step ``k`` ends the episode it is
+        the terminal observation that the VecEnv auto-reset replaced. Padded positions are zeros.
+    :param actions: Actions ``a_t`` taken, ``[B, L]`` (long).
+    :param rewards: Rewards ``r_t``, ``[B, L]``.
+    :param dones: 1 where step ``t`` is terminal (not bootstrapped; time-limit truncations are 0), ``[B, L]``.
+    :param mask: 1 for real steps of the window, 0 for padding after the episode end or the write head, ``[B, L]``.
+    """
+
+    observations: th.Tensor | TensorDict
+    actions: th.Tensor
+    rewards: th.Tensor
+    dones: th.Tensor
+    mask: th.Tensor

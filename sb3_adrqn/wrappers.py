@@ -1,0 +1,125 @@
+"""Gymnasium wrappers that turn an MDP into the POMDP inputs ADRQN expects.
+
+* :class:`FlickerObservation` blanks the whole observation with a fixed probability (flickering Atari,
+  Hausknecht & Stone 2015).
+* :class:`PrevActionWrapper` adds the previous action to the observation, so that the agent sees the
+  ``(a_{t-1}, o_t)`` pairs of the ADRQN paper. It goes *outside* the flicker wrapper: actions are never obscured.
+"""
+
+import math
+from typing import Any, SupportsFloat
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from stable_baselines3.common.type_aliases import GymResetReturn, GymStepReturn
+
+PREV_ACTION_KEY = "prev_action"
+OBS_KEY = "obs"
+
+# Salt mixed into the flicker seed so that the blanking stream is independent of the wrapped env's own RNG
+# (which gymnasium seeds with the very same integer).
+_FLICKER_SEED_SALT = 0xF11C4E
+
+
+class FlickerObservation(gym.Wrapper):
+    """
+    Replace the whole observation by zeros ("black screen") with probability ``flicker_prob``, independently at
+    every step and on reset.
+
+    The draws come from the wrapper's own generator, seeded from ``reset(seed=...)``, so that a seeded run is
+    reproducible while the wrapped env's random stream is left untouched. ``info["obscured"]`` tells whether the
+    returned frame was blanked.
+
+    :param env: Environment with a ``Box`` observation space that contains zero (e.g. Atari frames, CartPole).
+    :param flicker_prob: Probability of blanking each observation, in ``[0, 1]``.
+    """
+
+    def __init__(self, env: gym.Env, flicker_prob: float = 0.5) -> None:
+        super().__init__(env)
+        try:
+            flicker_prob = float(flicker_prob)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"flicker_prob must be a number in [0, 1], got {flicker_prob!r}") from exc
+        if math.isnan(flicker_prob) or not 0.0 <= flicker_prob <= 1.0:
+            raise ValueError(f"flicker_prob must be in [0, 1], got {flicker_prob!r}")
+        space = env.observation_space
+        if not isinstance(space, spaces.Box):
+            raise ValueError(
+                f"FlickerObservation can only blank a Box observation space, got {space}. "
+                "Apply it to the image/vector observation before wrappers that build Dict spaces."
+            )
+        if np.any(space.low > 0) or np.any(space.high < 0):
+            raise ValueError(
+                f"FlickerObservation blanks with zeros, but zero lies outside the observation space bounds {space}"
+            )
+        self.flicker_prob = flicker_prob
+        self.flicker_rng = np.random.default_rng()
+        self._blank = np.zeros(space.shape, dtype=space.dtype)
+
+    def _flicker(self, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
+        obscured = bool(self.flicker_rng.random() < self.flicker_prob)
+        info["obscured"] = obscured
+        return self._blank.copy() if obscured else obs
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> GymResetReturn:
+        if seed is not None:
+            self.flicker_rng = np.random.default_rng(np.random.SeedSequence([seed, _FLICKER_SEED_SALT]))
+        obs, info = self.env.reset(seed=seed, options=options)
+        return self._flicker(obs, info), info
+
+    def step(self, action: Any) -> GymStepReturn:
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        return self._flicker(obs, info), reward, terminated, truncated, info
+
+
+class PrevActionWrapper(gym.Wrapper):
+    """
+    Add the previous action to the observation (the ``a_{t-1}`` of ADRQN's ``(a_{t-1}, o_t)`` pairs).
+
+    The observation becomes ``Dict({"obs": <original space>, "prev_action": Discrete(n)})``; an original ``Dict``
+    space gets the extra ``"prev_action"`` key instead of being nested. After ``reset()`` the previous action is
+    ``noop_action``, so that under VecEnv auto-reset the first observation of every episode carries the no-op.
+
+    :param env: Environment with a ``Discrete`` action space.
+    :param noop_action: Action reported as "previous" at the start of an episode (Atari's NOOP is 0).
+    """
+
+    def __init__(self, env: gym.Env, noop_action: int = 0) -> None:
+        super().__init__(env)
+        if not isinstance(env.action_space, spaces.Discrete):
+            raise ValueError(f"PrevActionWrapper requires a Discrete action space, got {env.action_space}")
+        n_actions = int(env.action_space.n)
+        start = int(env.action_space.start)
+        if not start <= int(noop_action) < start + n_actions:
+            raise ValueError(f"noop_action={noop_action} is not an action of {env.action_space}")
+        self.noop_action = int(noop_action)
+        # The key stores the action index in [0, n) so that SB3 one-hot encodes it.
+        self._start = start
+        action_space = spaces.Discrete(n_actions)
+        inner = env.observation_space
+        if isinstance(inner, spaces.Dict):
+            if PREV_ACTION_KEY in inner.spaces:
+                raise ValueError(f"The observation space already has a '{PREV_ACTION_KEY}' key: {inner}")
+            self._nested = False
+            self.observation_space = spaces.Dict({**inner.spaces, PREV_ACTION_KEY: action_space})
+        else:
+            self._nested = True
+            self.observation_space = spaces.Dict({OBS_KEY: inner, PREV_ACTION_KEY: action_space})
+
+    def _observation(self, obs: Any, action: int) -> dict[str, Any]:
+        prev = np.int64(int(action) - self._start)
+        if self._nested:
+            return {OBS_KEY: obs, PREV_ACTION_KEY: prev}
+        return {**obs, PREV_ACTION_KEY: prev}
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> GymResetReturn:
+        obs, info = self.env.reset(seed=seed, options=options)
+        return self._observation(obs, self.noop_action), info
+
+    def step(self, action: Any) -> tuple[dict[str, Any], SupportsFloat, bool, bool, dict[str, Any]]:
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        return self._observation(obs, int(np.asarray(action).item())), reward, terminated, truncated, info
+
+
+__all__ = ["FlickerObservation", "PrevActionWrapper", "PREV_ACTION_KEY", "OBS_KEY"]
