@@ -22,6 +22,17 @@ OBS_KEY = "obs"
 _FLICKER_SEED_SALT = 0xF11C4E
 
 
+def check_flicker_prob(flicker_prob: Any) -> float:
+    """Return ``flicker_prob`` as a float, or raise ``ValueError`` if it is not a probability (NaN included)."""
+    try:
+        value = float(flicker_prob)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"flicker_prob must be a number in [0, 1], got {flicker_prob!r}") from exc
+    if math.isnan(value) or not 0.0 <= value <= 1.0:
+        raise ValueError(f"flicker_prob must be in [0, 1], got {flicker_prob!r}")
+    return value
+
+
 class FlickerObservation(gym.Wrapper):
     """
     Replace the whole observation by zeros ("black screen") with probability ``flicker_prob``, independently at
@@ -37,12 +48,7 @@ class FlickerObservation(gym.Wrapper):
 
     def __init__(self, env: gym.Env, flicker_prob: float = 0.5) -> None:
         super().__init__(env)
-        try:
-            flicker_prob = float(flicker_prob)
-        except (TypeError, ValueError) as exc:
-            raise ValueError(f"flicker_prob must be a number in [0, 1], got {flicker_prob!r}") from exc
-        if math.isnan(flicker_prob) or not 0.0 <= flicker_prob <= 1.0:
-            raise ValueError(f"flicker_prob must be in [0, 1], got {flicker_prob!r}")
+        flicker_prob = check_flicker_prob(flicker_prob)
         space = env.observation_space
         if not isinstance(space, spaces.Box):
             raise ValueError(
@@ -122,4 +128,4 @@ class PrevActionWrapper(gym.Wrapper):
         return self._observation(obs, int(np.asarray(action).item())), reward, terminated, truncated, info
 
 
-__all__ = ["FlickerObservation", "PrevActionWrapper", "PREV_ACTION_KEY", "OBS_KEY"]
+__all__ = ["check_flicker_prob", "FlickerObservation", "PrevActionWrapper", "PREV_ACTION_KEY", "OBS_KEY"]

@@ -1,0 +1,197 @@
+import json
+import zipfile
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.logger import configure
+from stable_baselines3.common.vec_env import DummyVecEnv
+
+from envs import CueMemoryEnv, TinyImageEnv
+from sb3_adrqn import ADRQN, DDRQN, DRQN, paper_hyperparameters
+from sb3_adrqn.common.buffers import RecurrentSequenceReplayBuffer
+from sb3_adrqn.envs import make_flicker_env
+from sb3_adrqn.wrappers import FlickerObservation, PrevActionWrapper
+
+SMALL = dict(lstm_hidden_size=16, action_embedding_dim=8)
+FAST = dict(learning_starts=50, buffer_size=2000, target_update_interval=100, batch_size=8, train_freq=2)
+
+
+def image_env(n_envs=1, seed=0):
+    return make_vec_env(lambda: PrevActionWrapper(FlickerObservation(TinyImageEnv(), 0.5)), n_envs=n_envs, seed=seed)
+
+
+def test_cnn_lstm_policy_on_small_images():
+    model = ADRQN("CnnLstmPolicy", image_env(), policy_kwargs=dict(lstm_hidden_size=32), seed=0, **FAST)
+    model.learn(300)
+    assert model.observation_space["obs"].shape == (1, 36, 36)  # transposed to channel-first by SB3
+    assert model.replay_buffer.observations["obs"].dtype == np.uint8
+    assert model._n_updates > 0
+    mean, std = evaluate_policy(model, model.get_env(), n_eval_episodes=2)
+    assert np.isfinite(mean)
+
+
+@pytest.mark.parametrize("algo", [ADRQN, DDRQN, DRQN])
+def test_mlp_lstm_cartpole_multi_env(algo):
+    env = make_flicker_env("CartPole-v1", n_envs=4, flicker_prob=0.5, seed=0)
+    model = algo("MlpLstmPolicy", env, policy_kwargs=SMALL, seed=0, **FAST)
+    model.learn(400)
+    assert model.num_timesteps >= 400
+    assert model.replay_buffer.n_envs == 4
+    assert model._last_lstm_states[0].shape == (1, 4, model.policy.lstm_state_shape[1])
+    assert model.policy.action_input == algo.default_action_input
+
+
+def test_drqn_runs_on_a_plain_env():
+    model = DRQN("MlpLstmPolicy", "CartPole-v1", policy_kwargs=SMALL, **FAST)
+    model.learn(200)
+    with pytest.raises(ValueError, match="action_input"):
+        DRQN("MlpLstmPolicy", "CartPole-v1", policy_kwargs=dict(action_input="coupled"))
+
+
+def test_action_variants_refuse_an_env_without_prev_action():
+    for algo in (ADRQN, DDRQN):
+        with pytest.raises(ValueError, match="PrevActionWrapper"):
+            algo("MlpLstmPolicy", "CartPole-v1")
+
+
+@pytest.mark.parametrize("env_id", ["Pendulum-v1", "MountainCarContinuous-v0"])
+def test_box_action_space_rejected(env_id):
+    with pytest.raises(ValueError, match="Discrete action spaces"):
+        ADRQN("MlpLstmPolicy", env_id)
+
+
+def test_bad_arguments():
+    env = make_flicker_env("CartPole-v1", seed=0)
+    with pytest.raises(ValueError, match="sequence_length"):
+        ADRQN("MlpLstmPolicy", env, sequence_length=0)
+    with pytest.raises(ValueError, match="longer than the buffer"):
+        ADRQN("MlpLstmPolicy", env, buffer_size=8, sequence_length=10)
+    with pytest.raises(ValueError, match="loss"):
+        ADRQN("MlpLstmPolicy", env, loss="l1")
+    with pytest.raises(ValueError, match="RecurrentSequenceReplayBuffer"):
+        from stable_baselines3.common.buffers import DictReplayBuffer
+
+        ADRQN("MlpLstmPolicy", env, replay_buffer_class=DictReplayBuffer)
+
+
+def test_save_load_gives_identical_predictions(tmp_path):
+    env = make_flicker_env("CartPole-v1", n_envs=2, flicker_prob=0.5, seed=1)
+    model = ADRQN("MlpLstmPolicy", env, policy_kwargs=SMALL, seed=1, **FAST)
+    model.learn(300)
+    model.save(tmp_path / "model.zip")
+    with zipfile.ZipFile(tmp_path / "model.zip") as archive:
+        data = json.loads(archive.read("data"))
+    assert "_last_lstm_states" not in data
+    loaded = ADRQN.load(tmp_path / "model.zip", env=env)
+    assert loaded.sequence_length == model.sequence_length and loaded.policy.action_input == "coupled"
+
+    obs_env = make_flicker_env("CartPole-v1", n_envs=2, flicker_prob=0.5, seed=5)
+    obs = obs_env.reset()
+    states = [None, None]
+    starts = np.ones(2, dtype=bool)
+    for _ in range(30):
+        a0, states[0] = model.predict(obs, state=states[0], episode_start=starts, deterministic=True)
+        a1, states[1] = loaded.predict(obs, state=states[1], episode_start=starts, deterministic=True)
+        np.testing.assert_array_equal(a0, a1)
+        np.testing.assert_array_equal(states[0][0], states[1][0])
+        obs_t, _ = model.policy.obs_to_tensor(obs)
+        with th.no_grad():
+            q0 = model.q_net(obs_t, tuple(th.as_tensor(s) for s in states[0]), th.zeros(2))[0]
+            q1 = loaded.q_net(obs_t, tuple(th.as_tensor(s) for s in states[1]), th.zeros(2))[0]
+        assert th.equal(q0, q1)
+        obs, _, starts, _ = obs_env.step(a0)
+
+
+def test_replay_buffer_save_load(tmp_path):
+    env = make_flicker_env("CartPole-v1", seed=0)
+    model = ADRQN("MlpLstmPolicy", env, policy_kwargs=SMALL, **FAST)
+    model.learn(200)
+    model.save_replay_buffer(tmp_path / "buffer.pkl")
+    other = ADRQN("MlpLstmPolicy", env, policy_kwargs=SMALL, **FAST)
+    other.load_replay_buffer(tmp_path / "buffer.pkl")
+    assert isinstance(other.replay_buffer, RecurrentSequenceReplayBuffer)
+    assert other.replay_buffer.size() == model.replay_buffer.size()
+    np.testing.assert_array_equal(other.replay_buffer.observations["obs"], model.replay_buffer.observations["obs"])
+    other.learn(100, reset_num_timesteps=False)
+
+
+def test_state_advances_on_warmup_and_random_steps():
+    env = make_flicker_env("CartPole-v1", n_envs=2, flicker_prob=0.0, seed=0)
+    model = ADRQN("MlpLstmPolicy", env, policy_kwargs=SMALL, learning_starts=10_000, seed=0)
+    model.learn(20)  # warm-up only: every action is random
+    assert model._n_updates == 0
+    assert np.abs(model._last_lstm_states[0]).sum() > 0
+
+
+def test_collection_resets_state_at_episode_start():
+    env = make_flicker_env("CartPole-v1", n_envs=2, flicker_prob=0.0, seed=0)
+    model = ADRQN("MlpLstmPolicy", env, policy_kwargs=SMALL, learning_starts=0, seed=0)
+    model.learn(10)
+    model.exploration_rate = 0.0
+    hidden = np.random.default_rng(0).normal(size=model._last_lstm_states[0].shape).astype(np.float32)
+    model._last_lstm_states = (hidden, hidden.copy())
+    model._last_episode_starts = np.array([True, False])
+    model._sample_action(learning_starts=0, n_envs=2)
+    _, fresh = model.policy.predict(model._last_obs, state=None)
+    _, kept = model.policy.predict(model._last_obs, state=(hidden, hidden.copy()))
+    np.testing.assert_allclose(model._last_lstm_states[0][:, 0], fresh[0][:, 0], rtol=1e-6)
+    np.testing.assert_allclose(model._last_lstm_states[0][:, 1], kept[0][:, 1], rtol=1e-6)
+
+
+def test_exploration_is_per_env_and_keeps_state():
+    env = make_flicker_env("CartPole-v1", n_envs=8, flicker_prob=0.0, seed=0)
+    model = ADRQN("MlpLstmPolicy", env, policy_kwargs=SMALL, seed=0)
+    obs = env.reset()
+    model.exploration_rate = 1.0
+    np.random.seed(0)
+    actions, state = model.predict(obs)
+    greedy, greedy_state = model.predict(obs, deterministic=True)
+    np.testing.assert_array_equal(state[0], greedy_state[0])  # random actions still advance the state
+    assert len(set(actions.tolist())) == 2
+    single, _ = model.predict({k: v[0] for k, v in obs.items()}, deterministic=True)
+    assert np.shape(single) == ()
+
+
+def test_logs_tensorboard_and_progress_bar(tmp_path):
+    env = make_flicker_env("CartPole-v1", seed=0)
+    model = ADRQN("MlpLstmPolicy", env, policy_kwargs=SMALL, tensorboard_log=str(tmp_path / "tb"), **FAST)
+    model.learn(300, progress_bar=True, log_interval=1)
+    assert list((tmp_path / "tb").glob("ADRQN_1/events.out.tfevents.*"))
+    model.set_logger(configure(str(tmp_path / "csv"), ["csv"]))
+    model.learn(300, log_interval=1, reset_num_timesteps=False)
+    header = (tmp_path / "csv" / "progress.csv").read_text().splitlines()[0].split(",")
+    for key in ("train/loss", "train/q_values", "rollout/exploration_rate", "rollout/ep_rew_mean"):
+        assert key in header
+
+
+def test_training_reduces_td_error_on_a_fixed_batch():
+    env = DummyVecEnv([lambda: PrevActionWrapper(CueMemoryEnv())])
+    model = ADRQN("MlpLstmPolicy", env, policy_kwargs=SMALL, learning_rate=3e-3, seed=0, **FAST)
+    model.learn(300)
+    model.set_logger(configure(None, []))
+    losses = []
+    for _ in range(3):
+        model.train(gradient_steps=40, batch_size=16)
+        losses.append(model.logger.name_to_value["train/loss"])
+    assert losses[-1] < losses[0]
+
+
+def test_paper_hyperparameters_build():
+    kwargs = paper_hyperparameters(total_timesteps=10_000_000)
+    assert kwargs["exploration_fraction"] == pytest.approx(0.1)
+    kwargs.update(buffer_size=1000, learning_starts=1000)
+    model = ADRQN("MlpLstmPolicy", make_flicker_env("CartPole-v1"), **kwargs)
+    assert isinstance(model.policy.optimizer, th.optim.Adadelta) and model.loss == "mse"
+    assert model.sequence_length == 10 and model.target_update_interval == 10_000
+
+
+def test_load_into_env_with_other_spaces(tmp_path):
+    model = ADRQN("MlpLstmPolicy", make_flicker_env("CartPole-v1"), policy_kwargs=SMALL)
+    model.save(tmp_path / "m.zip")
+    other = DummyVecEnv([lambda: PrevActionWrapper(gym.make("Acrobot-v1"))])
+    with pytest.raises(ValueError, match="spaces do not match"):
+        ADRQN.load(tmp_path / "m.zip", env=other)

@@ -1,0 +1,200 @@
+import pickle
+
+import numpy as np
+import pytest
+import torch as th
+from gymnasium import spaces
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from sb3_adrqn.common.buffers import RecurrentSequenceReplayBuffer
+
+OBS_SPACE = spaces.Box(-np.inf, np.inf, shape=(4,), dtype=np.float32)  # [env, episode, step, terminal flag]
+N_ACTIONS = 3
+
+
+def fill(buffer, n_envs, n_steps, rng, max_len=12, p_timeout=0.3, dict_obs=False):
+    """Drive the buffer as SB3's collect_rollouts does, with observations that encode (env, episode, step)."""
+    episode = np.zeros(n_envs, dtype=int)
+    step = np.zeros(n_envs, dtype=int)
+    length = rng.integers(1, max_len + 1, size=n_envs)
+
+    def make(ep, st_, flag):
+        return np.stack([np.arange(n_envs), ep, st_, flag], axis=1).astype(np.float32)
+
+    obs = make(episode, step, np.zeros(n_envs))
+    for _ in range(n_steps):
+        done = step + 1 >= length
+        timeout = done & (rng.random(n_envs) < p_timeout)
+        next_obs = make(episode, step + 1, done.astype(float))  # terminal observations carry flag 1
+        actions = (step % N_ACTIONS).astype(np.int64)
+        rewards = (100 * episode + step).astype(np.float32)
+        infos = [{"TimeLimit.truncated": bool(t)} for t in timeout]
+        if dict_obs:
+            buffer.add({"x": obs, "prev": actions}, {"x": next_obs, "prev": actions}, actions, rewards, done, infos)
+        else:
+            buffer.add(obs, next_obs, actions, rewards, done, infos)
+        episode = np.where(done, episode + 1, episode)
+        step = np.where(done, 0, step + 1)
+        length = np.where(done, rng.integers(1, max_len + 1, size=n_envs), length)
+        obs = make(episode, step, np.zeros(n_envs))  # auto-reset observation for the envs that finished
+    return episode, step
+
+
+def check_windows(samples, seq_len, heads):
+    """Every window: one env, one episode, consecutive steps, the right next observation, zero padding; a window
+    shorter than ``seq_len`` stops at an episode end or at the newest step of its env (``heads``: episode, step)."""
+    obs = samples.observations.numpy()
+    mask = samples.mask.numpy().astype(bool)
+    for b in range(obs.shape[0]):
+        n_valid = int(mask[b].sum())
+        assert n_valid >= 1
+        assert mask[b, :n_valid].all() and not mask[b, n_valid:].any()  # a prefix
+        env, ep, start = obs[b, 0, :3]
+        for k in range(n_valid):
+            np.testing.assert_array_equal(obs[b, k], [env, ep, start + k, 0])  # one episode, one env, consecutive
+            assert samples.rewards[b, k] == 100 * ep + start + k
+            assert samples.actions[b, k] == (start + k) % N_ACTIONS
+        nxt = obs[b, n_valid]
+        np.testing.assert_array_equal(nxt[:3], [env, ep, start + n_valid])  # the next observation of the last step
+        ended = nxt[3] == 1
+        if n_valid < seq_len and not ended:
+            # cut by the write head: the next observation is the written-ahead one of the running episode
+            assert (ep, start + n_valid) == (heads[0][int(env)], heads[1][int(env)])
+        if not ended:
+            assert samples.dones[b, n_valid - 1] == 0
+        assert not obs[b, n_valid + 1 :].any()  # padding is zeros
+        assert not samples.dones[b, :n_valid - 1].any()
+        assert not samples.rewards[b, n_valid:].any()
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    n_envs=st.integers(1, 4),
+    per_env=st.integers(12, 40),
+    steps=st.integers(1, 200),
+    seq_len=st.integers(1, 10),
+    seed=st.integers(0, 2**16),
+)
+def test_windows_never_mix_episodes_or_envs(n_envs, per_env, steps, seq_len, seed):
+    if seq_len + 1 > per_env:
+        return
+    rng = np.random.default_rng(seed)
+    np.random.seed(seed)
+    buffer = RecurrentSequenceReplayBuffer(per_env * n_envs, OBS_SPACE, spaces.Discrete(N_ACTIONS), "cpu", n_envs, sequence_length=seq_len)
+    heads = fill(buffer, n_envs, steps, rng)
+    samples = buffer.sample(64)
+    assert samples.observations.shape == (64, seq_len + 1, 4)
+    assert samples.mask.shape == samples.actions.shape == samples.rewards.shape == samples.dones.shape == (64, seq_len)
+    check_windows(samples, seq_len, heads)
+
+
+def test_terminal_vs_timeout_and_terminal_observation():
+    rng = np.random.default_rng(0)
+    np.random.seed(0)
+    buffer = RecurrentSequenceReplayBuffer(400, OBS_SPACE, spaces.Discrete(N_ACTIONS), "cpu", 2, sequence_length=5)
+    heads = fill(buffer, 2, 1000, rng, max_len=6, p_timeout=0.5)
+    samples = buffer.sample(2000)
+    obs, mask = samples.observations.numpy(), samples.mask.numpy().astype(bool)
+    n_valid = mask.sum(1)
+    rows = np.arange(len(n_valid))
+    ended = obs[rows, n_valid, 3] == 1
+    last_done = samples.dones.numpy()[rows, n_valid - 1]
+    # Terminal windows: done=1 and a terminal observation; timeouts: terminal observation but done=0 (bootstrap).
+    assert ((last_done == 1) <= ended).all()
+    assert (last_done[ended] == 1).any() and (last_done[ended] == 0).any()
+    assert (n_valid < 5).any()
+    check_windows(samples, 5, heads)
+
+
+def test_episodes_shorter_than_window_are_padded():
+    rng = np.random.default_rng(1)
+    buffer = RecurrentSequenceReplayBuffer(100, OBS_SPACE, spaces.Discrete(N_ACTIONS), "cpu", 1, sequence_length=10)
+    heads = fill(buffer, 1, 60, rng, max_len=4)
+    samples = buffer.sample(50)
+    assert (samples.mask.sum(1) <= 4).all()
+    check_windows(samples, 10, heads)
+
+
+def test_wrap_around_and_write_head():
+    rng = np.random.default_rng(2)
+    np.random.seed(2)
+    buffer = RecurrentSequenceReplayBuffer(30, OBS_SPACE, spaces.Discrete(N_ACTIONS), "cpu", 1, sequence_length=8)
+    episode, step = fill(buffer, 1, 30 * 20 + 7, rng, max_len=50, p_timeout=0.0)  # 20+ cycles, long episodes
+    assert buffer.full
+    samples = buffer.sample(3000)
+    check_windows(samples, 8, (episode, step))
+    obs = samples.observations.numpy()
+    # No window starts at the write head, whose slot holds the next observation of the newest step.
+    assert not (obs[:, 0, 1:3] == [episode[0], step[0]]).all(axis=1).any()
+    # The oldest windows start right after the head: 29 distinct starts in a 30-slot buffer.
+    assert len({tuple(o) for o in obs[:, 0, 1:3]}) == 29
+
+
+def test_memory_is_one_observation_per_transition():
+    image = spaces.Box(0, 255, shape=(1, 84, 84), dtype=np.uint8)
+    buffer = RecurrentSequenceReplayBuffer(1000, image, spaces.Discrete(6), "cpu", 1)
+    assert buffer.observations.nbytes == 1000 * 84 * 84
+    assert not hasattr(buffer, "next_observations")
+
+
+def test_dict_observations_and_save_load(tmp_path):
+    rng = np.random.default_rng(3)
+    space = spaces.Dict({"x": OBS_SPACE, "prev": spaces.Discrete(N_ACTIONS)})
+    buffer = RecurrentSequenceReplayBuffer(200, space, spaces.Discrete(N_ACTIONS), "cpu", 2, sequence_length=6)
+    fill(buffer, 2, 150, rng, dict_obs=True)
+    np.random.seed(5)
+    samples = buffer.sample(32)
+    assert samples.observations["x"].shape == (32, 7, 4)
+    assert samples.observations["prev"].shape == (32, 7)
+    mask = samples.mask.numpy().astype(bool)
+    np.testing.assert_array_equal(samples.observations["prev"].numpy()[:, :6][mask], samples.actions.numpy()[mask])
+    path = tmp_path / "buffer.pkl"
+    with open(path, "wb") as f:
+        pickle.dump(buffer, f)
+    with open(path, "rb") as f:
+        loaded = pickle.load(f)
+    np.random.seed(5)
+    again = loaded.sample(32)
+    for key in ("x", "prev"):
+        assert th.equal(samples.observations[key], again.observations[key])
+
+
+def test_truncate_last_trajectory():
+    rng = np.random.default_rng(4)
+    buffer = RecurrentSequenceReplayBuffer(200, OBS_SPACE, spaces.Discrete(N_ACTIONS), "cpu", 1, sequence_length=10)
+    fill(buffer, 1, 25, rng, max_len=100)
+    buffer.truncate_last_trajectory()
+    # A new episode after the reset must not be joined to the cut one.
+    new_obs = np.array([[0, 99, 0, 0]], dtype=np.float32)
+    for k in range(10):
+        nxt = np.array([[0, 99, k + 1, 0]], dtype=np.float32)
+        buffer.add(new_obs, nxt, np.array([k % N_ACTIONS]), np.array([9900.0 + k]), np.array([False]), [{}])
+        new_obs = nxt
+    samples = buffer.sample(500)
+    obs = samples.observations.numpy()
+    mask = samples.mask.numpy().astype(bool)
+    for b in range(len(obs)):
+        eps = obs[b, : mask[b].sum() + 1, 1]
+        assert len(set(eps.tolist())) == 1
+    last_dones = samples.dones.numpy()
+    assert not last_dones.any()  # the cut is a truncation, bootstrapped
+
+
+def test_errors():
+    box = spaces.Discrete(2)
+    with pytest.raises(ValueError, match="sequence_length"):
+        RecurrentSequenceReplayBuffer(100, OBS_SPACE, box, "cpu", 1, sequence_length=0)
+    with pytest.raises(ValueError, match="longer than the buffer"):
+        RecurrentSequenceReplayBuffer(40, OBS_SPACE, box, "cpu", 4, sequence_length=10)
+    with pytest.raises(ValueError, match="Discrete"):
+        RecurrentSequenceReplayBuffer(100, OBS_SPACE, spaces.Box(-1, 1, (2,)), "cpu", 1)
+    buffer = RecurrentSequenceReplayBuffer(100, OBS_SPACE, box, "cpu", 1)
+    with pytest.raises(ValueError, match="empty"):
+        buffer.sample(4)
+    obs = np.zeros((1, 4), dtype=np.float32)
+    with pytest.raises(ValueError, match="reward"):
+        buffer.add(obs, obs, np.array([0]), np.array([np.nan]), np.array([False]), [{}])
+    with pytest.raises(ValueError, match="observation"):
+        buffer.add(obs + np.inf, obs, np.array([0]), np.array([0.0]), np.array([False]), [{}])
+    assert buffer.size() == 0  # rejected data is not stored

@@ -1,0 +1,136 @@
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from gymnasium import spaces
+
+from sb3_adrqn.adrqn.policies import CnnLstmPolicy, MlpLstmPolicy, MultiInputLstmPolicy
+from sb3_adrqn.common.torch_layers import PaperCNN
+from sb3_adrqn.wrappers import PrevActionWrapper
+
+N_ACTIONS = 3
+
+
+def constant_fn(value):
+    return lambda _: value
+
+
+VEC = spaces.Dict({"obs": spaces.Box(-1, 1, (5,), dtype=np.float32), "prev_action": spaces.Discrete(N_ACTIONS)})
+ACTIONS = spaces.Discrete(N_ACTIONS)
+
+
+def make_policy(action_input="coupled", space=VEC, cls=MlpLstmPolicy, **kwargs):
+    th.manual_seed(0)
+    return cls(space, ACTIONS, constant_fn(1e-3), lstm_hidden_size=16, action_embedding_dim=8, action_input=action_input, **kwargs)
+
+
+def random_sequence(space, n_envs, steps, rng):
+    return [{k: np.stack([space[k].sample() for _ in range(n_envs)]) for k in space.spaces} for _ in range(steps)]
+
+
+@pytest.mark.parametrize("action_input", ["coupled", "decoupled", "none"])
+def test_step_by_step_predict_equals_sequence_forward(action_input):
+    policy = make_policy(action_input)
+    space = VEC
+    space.seed(0)
+    steps = random_sequence(space, n_envs=3, steps=7, rng=None)
+    state = None
+    q_step = []
+    for obs in steps:
+        obs_t, _ = policy.obs_to_tensor(obs)
+        if state is None:
+            state = policy.q_net.initial_state(3)
+        with th.no_grad():
+            q, state = policy.q_net(obs_t, state, th.zeros(3))
+        q_step.append(q)
+    q_step = th.stack(q_step, dim=1)  # [n_envs, T, A]
+    seq = {k: th.as_tensor(np.stack([o[k] for o in steps], axis=1)) for k in space.spaces}
+    with th.no_grad():
+        q_seq = policy.q_net.q_values_sequence(seq)
+    th.testing.assert_close(q_step, q_seq, rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.parametrize("action_input", ["coupled", "decoupled"])
+def test_state_resets_on_episode_start(action_input):
+    policy = make_policy(action_input)
+    VEC.seed(1)
+    history = random_sequence(VEC, n_envs=2, steps=5, rng=None)
+    state = None
+    for obs in history:
+        _, state = policy.predict(obs, state=state, episode_start=np.array([False, False]))
+    assert np.abs(state[0]).sum() > 0
+    probe = random_sequence(VEC, n_envs=2, steps=1, rng=None)[0]
+    _, fresh = policy.predict(probe, state=None)
+    _, reset_env0 = policy.predict(probe, state=state, episode_start=np.array([True, False]))
+    np.testing.assert_allclose(reset_env0[0][:, 0], fresh[0][:, 0], rtol=1e-6)  # env 0 restarted from zero
+    np.testing.assert_allclose(reset_env0[1][:, 0], fresh[1][:, 0], rtol=1e-6)
+    assert not np.allclose(reset_env0[0][:, 1], fresh[0][:, 1])  # env 1 kept its memory
+    assert state[0].shape == (1, 2, policy.lstm_state_shape[1])
+
+
+def test_previous_action_changes_q_values_only_for_action_variants():
+    obs = {"obs": np.zeros((1, 5), dtype=np.float32), "prev_action": np.array([0])}
+    other = {"obs": obs["obs"], "prev_action": np.array([2])}
+    for action_input, differs in [("coupled", True), ("decoupled", True), ("none", False)]:
+        policy = make_policy(action_input)
+        with th.no_grad():
+            q0, _ = policy.q_net(policy.obs_to_tensor(obs)[0], policy.q_net.initial_state(1), th.zeros(1))
+            q1, _ = policy.q_net(policy.obs_to_tensor(other)[0], policy.q_net.initial_state(1), th.zeros(1))
+        assert (not th.allclose(q0, q1)) == differs
+
+
+def test_variant_architectures():
+    coupled, decoupled, none = make_policy("coupled"), make_policy("decoupled"), make_policy("none")
+    assert coupled.q_net.lstm.input_size == 5 + 8 and coupled.q_net.action_lstm is None
+    assert decoupled.q_net.lstm.input_size == 5 and decoupled.q_net.action_lstm.input_size == 8
+    assert decoupled.lstm_state_shape == (1, 32)
+    assert none.q_net.lstm.input_size == 5 and none.q_net.features_extractor.action_embedding is None
+    # Separate target network with the same initial weights.
+    for p, p_t in zip(coupled.q_net.parameters(), coupled.q_net_target.parameters(), strict=True):
+        assert p is not p_t and th.equal(p, p_t)
+
+
+def test_paper_cnn_sizes():
+    frames = spaces.Dict({"obs": spaces.Box(0, 255, (1, 84, 84), dtype=np.uint8), "prev_action": spaces.Discrete(18)})
+    policy = CnnLstmPolicy(frames, spaces.Discrete(18), constant_fn(1e-4))
+    extractor = policy.q_net.features_extractor
+    assert isinstance(extractor.obs_extractor, PaperCNN)
+    assert extractor.obs_features_dim == 3136 and extractor.action_features_dim == 512
+    assert policy.q_net.lstm.input_size == 3136 + 512 and policy.q_net.lstm.hidden_size == 512
+    assert isinstance(policy.q_net.q_net[0], th.nn.Linear) and len(policy.q_net.q_net) == 1
+    with pytest.raises(ValueError, match="do not fit"):
+        CnnLstmPolicy(
+            spaces.Dict({"obs": spaces.Box(0, 255, (1, 10, 10), dtype=np.uint8), "prev_action": spaces.Discrete(3)}),
+            ACTIONS,
+            constant_fn(1e-4),
+        )
+
+
+def test_multi_input_policy():
+    space = spaces.Dict(
+        {"a": spaces.Box(-1, 1, (3,), dtype=np.float32), "b": spaces.Box(-1, 1, (2,), dtype=np.float32), "prev_action": ACTIONS}
+    )
+    policy = make_policy("coupled", space=space, cls=MultiInputLstmPolicy)
+    space.seed(0)
+    obs = {k: np.stack([space[k].sample()]) for k in space.spaces}
+    actions, state = policy.predict(obs)
+    assert actions.shape == (1,) and state[0].shape == (1, 1, 16)
+
+
+def test_missing_prev_action_is_an_error():
+    plain = gym.make("CartPole-v1").observation_space
+    for action_input in ("coupled", "decoupled"):
+        with pytest.raises(ValueError, match="PrevActionWrapper"):
+            MlpLstmPolicy(plain, spaces.Discrete(2), constant_fn(1e-3), action_input=action_input)
+    MlpLstmPolicy(plain, spaces.Discrete(2), constant_fn(1e-3), action_input="none")  # DRQN needs no action
+    with pytest.raises(ValueError, match="action_input"):
+        MlpLstmPolicy(VEC, ACTIONS, constant_fn(1e-3), action_input="both")
+    wrapped = PrevActionWrapper(gym.make("CartPole-v1")).observation_space
+    MlpLstmPolicy(wrapped, spaces.Discrete(2), constant_fn(1e-3))
+
+
+def test_predict_rejects_a_state_of_the_wrong_shape():
+    policy = make_policy()
+    obs = {"obs": np.zeros((2, 5), dtype=np.float32), "prev_action": np.array([0, 1])}
+    with pytest.raises(ValueError, match="n_layers, n_envs, hidden"):
+        policy.predict(obs, state=(np.zeros((1, 3, 16)), np.zeros((1, 3, 16))))
