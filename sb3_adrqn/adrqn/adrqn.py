@@ -1,5 +1,8 @@
 """ADRQN: Action-specific Deep Recurrent Q-Network (Zhu, Li, Poupart, Miao 2017), with DRQN and DDRQN."""
 
+import json
+import warnings
+import zipfile
 from typing import Any, ClassVar, Literal, TypeVar
 
 import numpy as np
@@ -182,6 +185,7 @@ class ADRQN(DQN):
         self.sequence_length = int(sequence_length)
         self.loss = loss
         self._last_lstm_states: RNNStates | None = None
+        self._warned_small_buffer = False
         if _init_setup_model:
             self._setup_model()
 
@@ -274,8 +278,54 @@ class ADRQN(DQN):
             self._last_lstm_states = (zeros, zeros.copy())
         return result
 
+    @classmethod
+    def load(cls, path: Any, *args: Any, **kwargs: Any) -> Any:  # type: ignore[override]
+        """
+        SB3's ``load`` (same arguments), with a ``ValueError`` that names the file when it is truncated or corrupted.
+        A ``.zip`` holds cloudpickled objects: loading one runs code from it, so only load files you trust.
+        """
+        try:
+            return super().load(path, *args, **kwargs)
+        except ValueError:
+            raise
+        except (AssertionError, KeyError, EOFError, RuntimeError, zipfile.BadZipFile, json.JSONDecodeError) as exc:
+            raise ValueError(f"{path} is not a complete {cls.__name__} model file (truncated or corrupted?): {exc!r}") from exc
+
+    def load_replay_buffer(self, path: Any, truncate_last_traj: bool = True) -> None:
+        """
+        Load a replay buffer saved with :meth:`save_replay_buffer` (a pickle: only load files you trust).
+
+        :raises ValueError: if the file holds a buffer of another configuration (class, spaces, ``n_envs``,
+            ``sequence_length``); the current buffer is then kept.
+        """
+        current = self.replay_buffer
+        super().load_replay_buffer(path, truncate_last_traj)
+        loaded = self.replay_buffer
+        problems = []
+        if not isinstance(loaded, RecurrentSequenceReplayBuffer):
+            problems.append(f"it is a {type(loaded).__name__}, not a RecurrentSequenceReplayBuffer")
+        else:
+            for name, mine, theirs in (
+                ("observation_space", self.observation_space, loaded.observation_space),
+                ("action_space", self.action_space, loaded.action_space),
+                ("n_envs", self.n_envs, loaded.n_envs),
+                ("sequence_length", self.sequence_length, loaded.sequence_length),
+            ):
+                if mine != theirs:
+                    problems.append(f"{name} is {theirs} in the file but {mine} in this model")
+        if problems:
+            self.replay_buffer = current
+            raise ValueError(f"The replay buffer in {path} does not match this model: " + "; ".join(problems))
+
     # -- learning ------------------------------------------------------------------------------------------------
     def train(self, gradient_steps: int, batch_size: int = 32) -> None:
+        stored = self.replay_buffer.size() * self.replay_buffer.n_envs
+        if stored < batch_size and not self._warned_small_buffer:
+            warnings.warn(
+                f"Only {stored} transitions are stored for batches of {batch_size} windows: windows are sampled "
+                "with replacement until the buffer fills up (raise learning_starts to avoid repeats)."
+            )
+            self._warned_small_buffer = True
         self.policy.set_training_mode(True)
         self._update_learning_rate(self.policy.optimizer)
         losses, q_means = [], []
@@ -332,7 +382,7 @@ class ADRQN(DQN):
         )
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "_last_lstm_states"]
+        return [*super()._excluded_save_params(), "_last_lstm_states", "_warned_small_buffer"]
 
 
 class DRQN(ADRQN):

@@ -1,5 +1,7 @@
 """Recurrent Q-networks for ADRQN (coupled action-observation LSTM), DDRQN (decoupled streams) and DRQN."""
 
+from collections.abc import Iterator
+from contextlib import contextmanager
 from typing import Any, Literal
 
 import numpy as np
@@ -153,8 +155,29 @@ class RecurrentQNetwork(BaseModel):
         return data
 
 
+@contextmanager
+def _native_cpu_lstm(device: th.device) -> Iterator[None]:
+    """
+    Run ``nn.LSTM`` on PyTorch's native CPU kernel instead of oneDNN's: for these shapes oneDNN's RNN is about 10×
+    slower for one acting step (it re-lays out the weights on every call) and 2× slower for a training window
+    (see docs/benchmarks.md). The switch only lasts for the LSTM call; convolutions keep using oneDNN.
+    """
+    get_enabled = getattr(th._C, "_get_mkldnn_enabled", None)
+    set_enabled = getattr(th._C, "_set_mkldnn_enabled", None)
+    if device.type != "cpu" or get_enabled is None or set_enabled is None:
+        yield
+        return
+    previous = get_enabled()
+    set_enabled(False)
+    try:
+        yield
+    finally:
+        set_enabled(previous)
+
+
 def _run_lstm(lstm: nn.LSTM, features: th.Tensor, state: TorchRNNStates | None) -> tuple[th.Tensor, TorchRNNStates]:
-    out, (h, c) = lstm(features, state)
+    with _native_cpu_lstm(features.device):
+        out, (h, c) = lstm(features, state)
     return out, (h, c)
 
 

@@ -1,6 +1,10 @@
 """Episode-aware replay that samples fixed-length windows of consecutive transitions ("random updates")."""
 
+import signal
+import threading
 import warnings
+from collections.abc import Iterator
+from contextlib import contextmanager
 from typing import Any
 
 import numpy as np
@@ -24,6 +28,25 @@ def _map(fn, obs: Any) -> Any:
     if isinstance(obs, dict):
         return {key: fn(value, key) for key, value in obs.items()}
     return fn(obs, None)
+
+
+@contextmanager
+def _deferred_sigint() -> Iterator[None]:
+    """
+    Hold Ctrl-C back until the block is done, so that a ``KeyboardInterrupt`` never leaves a half-written step in the
+    buffer (the interrupt is raised right after, as usual).
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    received: list[tuple[int, Any]] = []
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: received.append((signum, frame)))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+        if received and callable(previous):
+            previous(*received[0])
 
 
 class RecurrentSequenceReplayBuffer(ReplayBuffer):
@@ -168,6 +191,18 @@ class RecurrentSequenceReplayBuffer(ReplayBuffer):
         self._check_finite("next observation", next_obs)
         self._check_finite("reward", reward)
         done = np.asarray(done, dtype=bool).reshape(self.n_envs)
+        with _deferred_sigint():
+            self._write(obs, next_obs, np.asarray(action).reshape(self.n_envs), reward, done, infos)
+
+    def _write(
+        self,
+        obs: ObsArray,
+        next_obs: ObsArray,
+        action: np.ndarray,
+        reward: np.ndarray,
+        done: np.ndarray,
+        infos: list[dict[str, Any]],
+    ) -> None:
         pos, nxt = self.pos, (self.pos + 1) % self.buffer_size
 
         # The transitions being overwritten give their terminal observations back.
@@ -181,7 +216,7 @@ class RecurrentSequenceReplayBuffer(ReplayBuffer):
             arr[nxt, ~done] = _get(next_obs, key)[~done]
 
         _map(write, self.observations)
-        self.actions[pos] = np.asarray(action).reshape(self.n_envs)
+        self.actions[pos] = action
         self.rewards[pos] = reward
         self.dones[pos] = done
         if self.handle_timeout_termination:
