@@ -58,11 +58,27 @@ def fill_recurrent(buffer: RecurrentSequenceReplayBuffer, n_steps: int, rng: np.
 
 
 def timeit(fn, repeats):
-    fn()  # warm-up
-    start = time.perf_counter()
+    """Median seconds per call over ``repeats`` calls, after one warm-up call."""
+    fn()
+    times = []
     for _ in range(repeats):
+        start = time.perf_counter()
         fn()
-    return (time.perf_counter() - start) / repeats
+        times.append(time.perf_counter() - start)
+    return float(np.median(times))
+
+
+def time_pair(full, bare, repeats):
+    """Median seconds of two functions timed in alternation, so that machine noise hits both alike."""
+    full()
+    bare()
+    full_times, bare_times = [], []
+    for _ in range(repeats):
+        for fn, times in ((full, full_times), (bare, bare_times)):
+            start = time.perf_counter()
+            fn()
+            times.append(time.perf_counter() - start)
+    return float(np.median(full_times)), float(np.median(bare_times))
 
 
 def adrqn_model(env, seq_len=10, batch=32, buffer_size=20_000, **kwargs):
@@ -74,7 +90,6 @@ def adrqn_update_overhead(env, seq_len, batch, repeats, rng):
     model = adrqn_model(env, seq_len, batch)
     model.set_logger(__import__("stable_baselines3.common.logger", fromlist=["configure"]).configure(None, []))
     fill_recurrent(model.replay_buffer, 2_000, rng)
-    full = timeit(lambda: model.train(gradient_steps=1, batch_size=batch), repeats)
     data = model.replay_buffer.sample(batch)
     q_net, q_target, opt = model.q_net, model.q_net_target, model.policy.optimizer
     current_obs = {k: v[:, :seq_len] for k, v in data.observations.items()}
@@ -90,7 +105,7 @@ def adrqn_update_overhead(env, seq_len, batch, repeats, rng):
         th.nn.utils.clip_grad_norm_(model.policy.parameters(), 10)
         opt.step()
 
-    net = timeit(bare, repeats)
+    full, net = time_pair(lambda: model.train(gradient_steps=1, batch_size=batch), bare, repeats)
     sample = timeit(lambda: model.replay_buffer.sample(batch), max(repeats * 5, 20))
     return full, net, sample, model
 
@@ -104,7 +119,6 @@ def dqn_update_overhead(repeats, rng, batch=32):
     for _ in range(1_000):
         frame = rng.integers(0, 256, size=(1, *space.shape), dtype=np.uint8)
         buf.add(frame, frame, rng.integers(0, N_ACTIONS, size=(1, 1)), np.zeros(1), np.zeros(1), [{}])
-    full = timeit(lambda: model.train(gradient_steps=1, batch_size=batch), repeats)
     data = buf.sample(batch)
     q_net, q_target, opt = model.q_net, model.q_net_target, model.policy.optimizer
 
@@ -119,7 +133,7 @@ def dqn_update_overhead(repeats, rng, batch=32):
         th.nn.utils.clip_grad_norm_(model.policy.parameters(), 10)
         opt.step()
 
-    net = timeit(bare, repeats)
+    full, net = time_pair(lambda: model.train(gradient_steps=1, batch_size=batch), bare, repeats)
     return full, net, model
 
 
@@ -231,7 +245,7 @@ def main():
     register_atari()
     rng = np.random.default_rng(0)
     quick = args.quick
-    repeats = 2 if quick else 5
+    repeats = 2 if quick else 9
     capacity = 20_000 if quick else 400_000
     env = make_flicker_atari_env("PongNoFrameskip-v4", n_envs=1, seed=0)
     out = []
@@ -245,7 +259,7 @@ def main():
     dqn_full, dqn_net, _ = dqn_update_overhead(repeats, rng)
     adrqn_macs, dqn_macs = update_macs(10, 32)
     out += ["### 1. Update overhead (B=32, L=10, 84×84 frames)", "",
-            "| | full update (ms) | bare network work (ms) | ratio | multiply-adds per update |", "|---|---|---|---|---|",
+            "| | full update (ms, median) | bare network work (ms, median) | ratio | multiply-adds per update |", "|---|---|---|---|---|",
             f"| ADRQN `CnnLstmPolicy` | {full * 1e3:.1f} | {net * 1e3:.1f} | {full / net:.3f} | {adrqn_macs / 1e9:.2f} G |",
             f"| SB3 DQN `CnnPolicy` (4 frames) | {dqn_full * 1e3:.1f} | {dqn_net * 1e3:.1f} | {dqn_full / dqn_net:.3f} | {dqn_macs / 1e9:.2f} G |",
             "", f"Target: ADRQN ratio ≤ 1.15. ADRQN/DQN time per update: {full / dqn_full:.1f}×; "
@@ -285,7 +299,7 @@ def main():
             "|---|---|---|---|---|---|---|"]
     grid = [(5, 32), (10, 32), (20, 32), (40, 32), (10, 16), (10, 64)] if not quick else [(5, 8), (10, 8)]
     for seq_len, batch in grid:
-        f_, n_, s_, _ = adrqn_update_overhead(env, seq_len, batch, max(2, repeats - 2), rng)
+        f_, n_, s_, _ = adrqn_update_overhead(env, seq_len, batch, max(2, repeats - 4), rng)
         macs, _ = update_macs(seq_len, batch)
         out.append(f"| {seq_len} | {batch} | {f_ * 1e3:.0f} | {n_ * 1e3:.0f} | {f_ / n_:.3f} | {s_ * 1e3:.2f} | {macs / 1e9:.1f} G |")
     out += ["", "| n_envs | ADRQN acting steps/s | DQN acting steps/s | ratio | floor |", "|---|---|---|---|---|"]

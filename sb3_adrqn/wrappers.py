@@ -79,6 +79,26 @@ class FlickerObservation(gym.Wrapper):
         return self._flicker(obs, info), reward, terminated, truncated, info
 
 
+class BinaryToImage(gym.ObservationWrapper):
+    """
+    Turn a boolean (or 0/1) grid observation such as MinAtar's ``Box(0, 1, (10, 10, C), bool)`` into a uint8 image in
+    ``{0, 255}``, so that SB3 treats it as an image (channel transposition, ÷255 on the device) and the CNN policies
+    apply.
+
+    :param env: Environment with a 3-D ``Box`` observation space bounded by [0, 1].
+    """
+
+    def __init__(self, env: gym.Env) -> None:
+        super().__init__(env)
+        space = env.observation_space
+        if not isinstance(space, spaces.Box) or len(space.shape) != 3 or np.any(space.low < 0) or np.any(space.high > 1):
+            raise ValueError(f"BinaryToImage needs a 3-D Box observation space bounded by [0, 1], got {space}")
+        self.observation_space = spaces.Box(0, 255, shape=space.shape, dtype=np.uint8)
+
+    def observation(self, observation: np.ndarray) -> np.ndarray:
+        return (np.asarray(observation) > 0).astype(np.uint8) * np.uint8(255)
+
+
 class PrevActionWrapper(gym.Wrapper):
     """
     Add the previous action to the observation (the ``a_{t-1}`` of ADRQN's ``(a_{t-1}, o_t)`` pairs).
@@ -128,4 +148,4 @@ class PrevActionWrapper(gym.Wrapper):
         return self._observation(obs, int(np.asarray(action).item())), reward, terminated, truncated, info
 
 
-__all__ = ["check_flicker_prob", "FlickerObservation", "PrevActionWrapper", "PREV_ACTION_KEY", "OBS_KEY"]
+__all__ = ["BinaryToImage", "check_flicker_prob", "FlickerObservation", "PrevActionWrapper", "PREV_ACTION_KEY", "OBS_KEY"]

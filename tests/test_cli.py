@@ -1,16 +1,21 @@
+import csv
 import json
 import subprocess
 import sys
 
+import numpy as np
+import pytest
+
 from sb3_adrqn import ADRQN
-from sb3_adrqn.cli import main, train
+from sb3_adrqn.cli import main
+from sb3_adrqn.experiments import latest_checkpoint, parse_grid, train
+
+TINY = {"learning_starts": 100, "buffer_size": 1000}
 
 
 def test_train_command_tiny_budget(tmp_path, capsys):
-    code = main(
-        ["train", "--timesteps", "300", "--eval-episodes", "2", "--output", str(tmp_path), "--no-progress-bar",
-         "--hyperparams", json.dumps({"learning_starts": 100, "buffer_size": 1000})]
-    )
+    code = main(["train", "--timesteps", "300", "--eval-episodes", "2", "--output", str(tmp_path), "--no-progress-bar",
+                 "--hyperparams", json.dumps(TINY)])
     assert code == 0
     out = capsys.readouterr().out
     assert "final evaluation over 2 episodes" in out and "±" in out
@@ -31,6 +36,63 @@ def test_train_variants_and_arguments(tmp_path):
         assert (tmp_path / f"{algo}_Acrobot-v1_flicker0.2_seed3" / "model.zip").exists()
 
 
+def test_periodic_evaluation_checkpoints_and_resume(tmp_path):
+    first = train(timesteps=400, eval_episodes=2, output=tmp_path, progress_bar=False, hyperparams=TINY,
+                  eval_freq=200, checkpoint_freq=200)
+    run_dir = tmp_path / "adrqn_CartPole-v1_flicker0.5_seed0"
+    evaluations = np.load(run_dir / "evaluations.npz")
+    assert list(evaluations["timesteps"]) == [200, 400]
+    checkpoint, buffer = latest_checkpoint(run_dir)
+    assert checkpoint.name == "model_400_steps.zip" and buffer is not None
+    resumed = train(timesteps=600, eval_episodes=2, output=tmp_path, progress_bar=False, hyperparams=TINY,
+                    checkpoint_freq=200, resume=True)
+    assert resumed["resumed_from"].endswith("model_400_steps.zip")
+    assert resumed["timesteps"] == 600 and first["timesteps"] == 400
+    model = ADRQN.load(run_dir / "model.zip")
+    assert model.num_timesteps == 600 and model._n_updates > 0
+
+
+def test_evaluate_is_deterministic_at_epsilon_zero(tmp_path, capsys):
+    train(timesteps=300, eval_episodes=1, output=tmp_path, progress_bar=False, hyperparams=TINY)
+    model = str(tmp_path / "adrqn_CartPole-v1_flicker0.5_seed0" / "model.zip")
+    outputs = []
+    for name in ("a", "b"):
+        assert main(["evaluate", model, "--episodes", "3", "--seed", "5", "--csv", str(tmp_path / f"{name}.csv"),
+                     "--json", str(tmp_path / f"{name}.json")]) == 0
+        outputs.append(json.loads((tmp_path / f"{name}.json").read_text()))
+    assert outputs[0]["episode_rewards"] == outputs[1]["episode_rewards"]
+    rows = list(csv.DictReader(open(tmp_path / "a.csv")))
+    assert len(rows) == 3 and float(rows[0]["reward"]) == outputs[0]["episode_rewards"][0]
+    assert "± " in capsys.readouterr().out
+    with pytest.raises(ValueError, match="epsilon"):
+        main(["evaluate", model, "--epsilon", "2"])
+
+
+def test_generalize_covers_the_grid(tmp_path, capsys):
+    train(algo="drqn", timesteps=200, eval_episodes=1, output=tmp_path, progress_bar=False, hyperparams=TINY)
+    model = str(tmp_path / "drqn_CartPole-v1_flicker0.5_seed0" / "model.zip")
+    assert main(["generalize", model, "--probs", "0:1:0.25", "--episodes", "2", "--output", str(tmp_path / "gen")]) == 0
+    rows = list(csv.DictReader(open(tmp_path / "gen" / "generalize.csv")))
+    assert [float(r["observation_prob"]) for r in rows] == [0.0, 0.25, 0.5, 0.75, 1.0]
+    assert (tmp_path / "gen" / "generalize.png").stat().st_size > 1000
+    assert parse_grid("0:1:0.1") == pytest.approx([i / 10 for i in range(11)])
+    with pytest.raises(ValueError, match=r"\[0, 1\]"):
+        parse_grid("0:2:0.5")
+
+
+def test_compare_runs(tmp_path, capsys):
+    for algo in ("drqn", "adrqn"):
+        for seed in (0, 1):
+            train(algo=algo, timesteps=250, seed=seed, eval_episodes=1, output=tmp_path / "runs", progress_bar=False,
+                  hyperparams=TINY)
+    runs = [str(p) for p in sorted((tmp_path / "runs").iterdir())]
+    assert main(["compare", *runs, "--output", str(tmp_path / "cmp")]) == 0
+    table = (tmp_path / "cmp" / "compare.md").read_text().splitlines()
+    assert table[0].startswith("| game | setting | DRQN") and "ADRQN" in table[0]
+    assert "CartPole-v1 | flicker 0.5" in table[2] and "n=2" in table[2]
+    assert (tmp_path / "cmp" / "compare.png").stat().st_size > 1000
+
+
 def test_module_entry_point_help():
     out = subprocess.run([sys.executable, "-m", "sb3_adrqn", "train", "--help"], capture_output=True, text=True, check=True)
-    assert "--flicker" in out.stdout and "--algo" in out.stdout
+    assert "--flicker" in out.stdout and "--algo" in out.stdout and "--resume" in out.stdout

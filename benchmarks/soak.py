@@ -1,0 +1,125 @@
+"""Soak run: a replay buffer that wraps around many times on flickering CartPole with n_envs=4, checking every
+sampled window and recording resident memory once per buffer cycle. Writes its table to docs/benchmarks.md.
+
+    python benchmarks/soak.py --cycles 20 --buffer-size 2000
+"""
+
+import argparse
+import os
+import re
+import time
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import psutil
+from gymnasium import spaces
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.vec_env import DummyVecEnv
+
+from sb3_adrqn import ADRQN
+from sb3_adrqn.wrappers import FlickerObservation, PrevActionWrapper
+
+DOC = Path(__file__).resolve().parent.parent / "docs" / "benchmarks.md"
+SECTION = "soak"
+
+
+class EpisodeTag(gym.Wrapper):
+    """Append (env rank, episode counter, step) to the observation, outside the flicker (never blanked)."""
+
+    def __init__(self, env: gym.Env, rank: int) -> None:
+        super().__init__(env)
+        inner = env.observation_space
+        low = np.concatenate([inner.low, [0, 0, 0]]).astype(np.float32)
+        high = np.concatenate([inner.high, [np.inf, np.inf, np.inf]]).astype(np.float32)
+        self.observation_space = spaces.Box(low, high, dtype=np.float32)
+        self.rank, self.episode, self.t = rank, -1, 0
+
+    def _tag(self, obs):
+        return np.concatenate([obs, [self.rank, self.episode, self.t]]).astype(np.float32)
+
+    def reset(self, **kwargs):
+        obs, info = self.env.reset(**kwargs)
+        self.episode += 1
+        self.t = 0
+        return self._tag(obs), info
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self.t += 1
+        return self._tag(obs), reward, terminated, truncated, info
+
+
+def check_windows(buffer, n_samples=256):
+    """Count windows that mix envs or episodes, skip steps, or carry a wrong next observation."""
+    data = buffer.sample(n_samples)
+    obs = data.observations["obs"].numpy()[..., -3:]
+    mask = data.mask.numpy().astype(bool)
+    bad = 0
+    for b in range(n_samples):
+        n = int(mask[b].sum())
+        rank, episode, start = obs[b, 0]
+        expected = np.stack([np.full(n + 1, rank), np.full(n + 1, episode), start + np.arange(n + 1)], axis=1)
+        bad += int(not np.array_equal(obs[b, : n + 1], expected))
+    return bad
+
+
+class Soak(BaseCallback):
+    def __init__(self, every):
+        super().__init__()
+        self.every, self.rows, self.bad, self.checked = every, [], 0, 0
+
+    def _on_step(self):
+        if self.n_calls % self.every == 0:
+            self.bad += check_windows(self.model.replay_buffer)
+            self.checked += 256
+            self.rows.append((self.model.num_timesteps, psutil.Process(os.getpid()).memory_info().rss / 2**20))
+        return True
+
+
+def main():
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--cycles", type=int, default=20)
+    parser.add_argument("--buffer-size", type=int, default=2000)
+    parser.add_argument("--n-envs", type=int, default=4)
+    parser.add_argument("--no-write", action="store_true")
+    args = parser.parse_args()
+    def make(rank):
+        return lambda: PrevActionWrapper(EpisodeTag(FlickerObservation(Monitor(gym.make("CartPole-v1")), 0.5), rank))
+
+    env = DummyVecEnv([make(rank) for rank in range(args.n_envs)])
+    env.seed(0)
+    model = ADRQN("MlpLstmPolicy", env, buffer_size=args.buffer_size, learning_starts=500, train_freq=8, batch_size=32,
+                  target_update_interval=500, policy_kwargs=dict(lstm_hidden_size=32, action_embedding_dim=8), seed=0)
+    total = args.cycles * args.buffer_size + args.buffer_size
+    soak = Soak(every=max(args.buffer_size // args.n_envs, 1))  # one check per buffer cycle
+    start = time.time()
+    model.learn(total, callback=soak)
+    seconds = time.time() - start
+    cycles = model.num_timesteps / args.buffer_size
+    rss = [r for _, r in soak.rows]
+    lines = ["| timesteps | buffer cycles | resident memory (MiB) |", "|---|---|---|"]
+    shown = soak.rows[:: max(len(soak.rows) // 10, 1)]
+    if shown[-1] != soak.rows[-1]:
+        shown.append(soak.rows[-1])
+    for steps, mem in shown:
+        lines.append(f"| {steps} | {steps / args.buffer_size:.1f} | {mem:.1f} |")
+    summary = (f"{model.num_timesteps} steps ({cycles:.1f} buffer cycles) in {seconds:.0f} s; {soak.checked} sampled windows "
+               f"checked, {soak.bad} invalid; resident memory from the first to the last check: {rss[0]:.1f} → "
+               f"{rss[-1]:.1f} MiB (max {max(rss):.1f}).")
+    cmd = f"python benchmarks/soak.py --cycles {args.cycles} --buffer-size {args.buffer_size} --n-envs {args.n_envs}"
+    section = (f"<!-- {SECTION} -->\n## Soak: replay wrap-around (flickering CartPole, n_envs={args.n_envs})\n\n"
+               f"Command:\n\n```bash\n{cmd}\n```\n\n{summary}\n\n" + "\n".join(lines) + f"\n<!-- /{SECTION} -->\n")
+    print(section)
+    if not args.no_write:
+        text = DOC.read_text() if DOC.exists() else "# Benchmarks\n\n"
+        pattern = re.compile(f"<!-- {SECTION} -->.*?<!-- /{SECTION} -->\n", re.S)
+        text = pattern.sub(lambda _: section, text) if pattern.search(text) else text + "\n" + section
+        DOC.write_text(text)
+    if soak.bad:
+        raise SystemExit(f"{soak.bad} invalid windows")
+
+
+if __name__ == "__main__":
+    main()

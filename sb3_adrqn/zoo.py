@@ -1,0 +1,91 @@
+"""RL Zoo integration: register ADRQN, DRQN and DDRQN (and an Optuna sampler) into ``rl_zoo3`` and hand over to it.
+
+    python -m sb3_adrqn.zoo train --algo adrqn --env CartPoleNoVel-v1 -conf rl_zoo_configs/adrqn.yml
+    python -m sb3_adrqn.zoo enjoy --algo adrqn --env CartPoleNoVel-v1 -f logs/ --no-render
+    python -m sb3_adrqn.zoo train --algo adrqn --env CartPoleNoVel-v1 -conf rl_zoo_configs/adrqn.yml \\
+        --optimize --n-trials 20 --storage sqlite:///adrqn.db --study-name adrqn-cartpole
+
+Every argument after the command is the Zoo's own (``rl_zoo3.train`` / ``rl_zoo3.enjoy``).
+"""
+
+import sys
+from typing import Any
+
+from sb3_adrqn.adrqn import ADRQN, DDRQN, DRQN
+from sb3_adrqn.registration import register_envs
+
+ZOO_ALGOS: dict[str, type[ADRQN]] = {"adrqn": ADRQN, "drqn": DRQN, "ddrqn": DDRQN}
+
+
+def sample_adrqn_params(trial: Any, n_actions: int, n_envs: int, additional_args: dict[str, Any]) -> dict[str, Any]:
+    """
+    Optuna sampler for ADRQN/DRQN/DDRQN: learning rate, buffer size, sequence length, LSTM size, exploration,
+    target update interval and train frequency (plus batch size and γ).
+
+    :return: Keyword arguments for the algorithm.
+    """
+    gamma = 1 - trial.suggest_float("one_minus_gamma", 0.0001, 0.05, log=True)
+    learning_rate = trial.suggest_float("learning_rate", 1e-5, 3e-3, log=True)
+    buffer_size = trial.suggest_categorical("buffer_size", [10_000, 50_000, 100_000, 400_000])
+    sequence_length = trial.suggest_categorical("sequence_length", [4, 8, 10, 16, 32])
+    lstm_hidden_size = trial.suggest_categorical("lstm_hidden_size", [32, 64, 128, 256, 512])
+    batch_size = trial.suggest_categorical("batch_size", [16, 32, 64])
+    train_freq = trial.suggest_int("train_freq", 1, 8)
+    target_update_interval = trial.suggest_int("target_update_interval", 100, 20_000, log=True)
+    exploration_fraction = trial.suggest_float("exploration_fraction", 0.05, 0.5)
+    exploration_final_eps = trial.suggest_float("exploration_final_eps", 0.0, 0.1)
+    trial.set_user_attr("gamma", gamma)
+    return dict(
+        gamma=gamma,
+        learning_rate=learning_rate,
+        buffer_size=buffer_size,
+        sequence_length=sequence_length,
+        batch_size=batch_size,
+        train_freq=train_freq,
+        target_update_interval=target_update_interval,
+        exploration_fraction=exploration_fraction,
+        exploration_final_eps=exploration_final_eps,
+        policy_kwargs=dict(lstm_hidden_size=lstm_hidden_size, action_embedding_dim=min(lstm_hidden_size, 512)),
+    )
+
+
+def register_with_zoo() -> None:
+    """Add the algorithms and their hyperparameter sampler to the Zoo's tables (idempotent)."""
+    try:
+        from rl_zoo3 import hyperparams_opt, utils
+    except ImportError as exc:  # pragma: no cover - depends on the install
+        raise ImportError("The RL Zoo integration needs rl_zoo3: pip install 'sb3-adrqn[zoo]'") from exc
+    register_envs()
+    utils.ALGOS.update(ZOO_ALGOS)
+    for name in ZOO_ALGOS:
+        hyperparams_opt.HYPERPARAMS_SAMPLER[name] = sample_adrqn_params
+
+
+USAGE = "usage: python -m sb3_adrqn.zoo {train,enjoy} [rl_zoo3 arguments...]"
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] not in ("train", "enjoy"):
+        print(USAGE, file=sys.stderr)
+        return 2
+    register_with_zoo()
+    command, rest = argv[0], argv[1:]
+    program = sys.argv[0]
+    sys.argv = [f"{program} {command}", *rest]
+    try:
+        if command == "train":
+            from rl_zoo3.train import train
+
+            train()
+        else:
+            from rl_zoo3.enjoy import enjoy
+
+            enjoy()
+    finally:
+        sys.argv = [program, *argv]
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,79 @@
+"""RL Zoo integration: every YAML entry trains a few hundred steps, enjoy replays it, optimize runs two trials."""
+
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+pytest.importorskip("rl_zoo3")
+
+from sb3_adrqn.zoo import main  # noqa: E402
+
+CONFIGS = Path(__file__).resolve().parent.parent / "rl_zoo_configs"
+ENTRIES = [
+    (algo, env_id)
+    for algo in ("adrqn", "drqn", "ddrqn")
+    for env_id in ("CartPoleNoVel-v1", "FlickerCartPole-v1", "MinAtar/Breakout-v1", "PongNoFrameskip-v4")
+]
+
+
+def test_yaml_conventions():
+    for algo in ("adrqn", "drqn", "ddrqn"):
+        config = yaml.safe_load((CONFIGS / f"{algo}.yml").read_text())
+        assert {"atari", "CartPoleNoVel-v1", "FlickerCartPole-v1", "MinAtar/Breakout-v1"} <= set(config)
+        atari = config["atari"]
+        assert atari["policy"] == "CnnLstmPolicy" and "frame_stack" not in atari
+        wrappers = [w if isinstance(w, str) else next(iter(w)) for w in atari["env_wrapper"]]
+        assert "sb3_adrqn.wrappers.FlickerObservation" in wrappers
+        assert ("sb3_adrqn.wrappers.PrevActionWrapper" in wrappers) == (algo != "drqn")
+        assert atari["buffer_size"] == 400_000 and atari["target_update_interval"] == 10_000
+
+
+def _train(tmp_path, algo, env_id, *extra):
+    args = ["train", "--algo", algo, "--env", env_id, "-conf", str(CONFIGS / f"{algo}.yml"), "-f", str(tmp_path),
+            "--seed", "0", "--eval-freq", "-1", "--hyperparams", "learning_starts:100", "buffer_size:2000", *extra]
+    assert main(args) == 0
+
+
+@pytest.mark.parametrize("algo,env_id", ENTRIES)
+def test_train_then_enjoy(tmp_path, algo, env_id, capsys):
+    n_steps = "200" if "Pong" in env_id else "300"
+    _train(tmp_path, algo, env_id, "-n", n_steps)
+    run = tmp_path / algo / f"{env_id.replace('/', '-')}_1"
+    assert (run / f"{env_id.replace('/', '-')}.zip").exists() or list(run.glob("*.zip"))
+    assert "LstmPolicy" in (run / env_id.replace("/", "-") / "config.yml").read_text()
+    capsys.readouterr()
+    assert main(["enjoy", "--algo", algo, "--env", env_id, "-f", str(tmp_path), "--no-render", "-n", "150",
+                 "--exp-id", "1", "--deterministic"]) == 0
+    if "Pong" not in env_id:  # 150 steps end several CartPole / Breakout episodes (a Pong game is longer)
+        assert "Episode Reward" in capsys.readouterr().out
+
+
+def test_zoo_features_a_dqn_user_relies_on(tmp_path):
+    _train(tmp_path, "adrqn", "FlickerCartPole-v1", "-n", "400", "--eval-freq", "200", "--eval-episodes", "2",
+           "--save-freq", "200", "--tensorboard-log", str(tmp_path / "tb"), "--save-replay-buffer")
+    run = tmp_path / "adrqn" / "FlickerCartPole-v1_1"
+    assert (run / "evaluations.npz").exists() and (run / "best_model.zip").exists()
+    assert list(run.glob("rl_model_*_steps.zip"))
+    assert (run / "replay_buffer.pkl").exists()
+    assert (run / "FlickerCartPole-v1" / "args.yml").exists()
+    assert list((tmp_path / "tb").rglob("events.out.tfevents.*"))
+
+
+def test_optimize_two_trials(tmp_path):
+    storage = f"sqlite:///{tmp_path / 'study.db'}"
+    _train(tmp_path, "adrqn", "CartPoleNoVel-v1", "-n", "300", "--optimize", "--n-trials", "2", "--n-jobs", "1",
+           "--sampler", "random", "--pruner", "none", "--n-evaluations", "1", "--eval-episodes", "2",
+           "--storage", storage, "--study-name", "adrqn-test")
+    import optuna
+
+    study = optuna.load_study(study_name="adrqn-test", storage=storage)
+    assert len([t for t in study.trials if t.state.name == "COMPLETE"]) == 2
+    assert {"learning_rate", "sequence_length", "lstm_hidden_size", "buffer_size"} <= set(study.trials[0].params)
+
+
+def test_usage_error():
+    assert main([]) == 2
+    assert main(["fly"]) == 2
+    assert sys.argv  # left intact
