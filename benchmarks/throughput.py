@@ -205,6 +205,24 @@ def collection_speed(n_steps, n_envs):
     return results
 
 
+def acting_network_cost(repeats=200):
+    """Median ms of the network part of one acting step (``policy.predict`` for one env), ADRQN and DQN."""
+    env = make_flicker_atari_env("PongNoFrameskip-v4", n_envs=1, seed=0)
+    model = adrqn_model(env)
+    obs = env.reset()
+    state = None
+    start = np.zeros(1, dtype=bool)
+
+    def adrqn_step():
+        nonlocal state
+        _, state = model.policy.predict(obs, state=state, episode_start=start)
+
+    dqn_env = VecFrameStack(make_atari_env("PongNoFrameskip-v4", n_envs=1, seed=0), n_stack=4)
+    dqn = DQN("CnnPolicy", dqn_env, buffer_size=1_000, device="cpu", seed=0)
+    dqn_obs = dqn_env.reset()
+    return timeit(adrqn_step, repeats) * 1e3, timeit(lambda: dqn.policy.predict(dqn_obs), repeats) * 1e3
+
+
 def training_speed(n_steps):
     env = make_flicker_atari_env("PongNoFrameskip-v4", n_envs=1, seed=0)
     model = adrqn_model(env, learning_starts=100, train_freq=4)
@@ -270,11 +288,20 @@ def main():
     speeds = collection_speed(n_collect, 1)
     train_steps = 40 if quick else 400
     adrqn_train, dqn_train = training_speed(train_steps)
+    adrqn_net, dqn_net_ms = acting_network_cost(20 if quick else 200)
+    floor_ms = 1e3 / speeds["floor"]
+
+    def rest(sps, net_ms):
+        return 1e3 / sps - net_ms - floor_ms
+
     out += ["### 2. Collection speed on PongNoFrameskip-v4 (1 env)", "",
-            "| | acting loop steps/s | vs DQN |", "|---|---|---|",
-            f"| ADRQN (policy + LSTM state, ε-greedy, buffer add) | {speeds['adrqn']:.0f} | {speeds['adrqn'] / speeds['dqn']:.2f}× |",
-            f"| SB3 DQN `CnnPolicy`, 4 stacked frames | {speeds['dqn']:.0f} | 1.00× |",
-            f"| floor: preprocessed env, random actions | {speeds['floor']:.0f} | {speeds['floor'] / speeds['dqn']:.2f}× |",
+            "| | acting loop steps/s | vs DQN | ms per step | of which network forward | of which env | the rest (ours / SB3's loop) |",
+            "|---|---|---|---|---|---|---|",
+            f"| ADRQN (policy + LSTM state, ε-greedy, buffer add) | {speeds['adrqn']:.0f} | {speeds['adrqn'] / speeds['dqn']:.2f}× "
+            f"| {1e3 / speeds['adrqn']:.2f} | {adrqn_net:.2f} | {floor_ms:.2f} | {rest(speeds['adrqn'], adrqn_net):.2f} |",
+            f"| SB3 DQN `CnnPolicy`, 4 stacked frames | {speeds['dqn']:.0f} | 1.00× | {1e3 / speeds['dqn']:.2f} | {dqn_net_ms:.2f} "
+            f"| {floor_ms:.2f} | {rest(speeds['dqn'], dqn_net_ms):.2f} |",
+            f"| floor: preprocessed env, random actions | {speeds['floor']:.0f} | {speeds['floor'] / speeds['dqn']:.2f}× | {floor_ms:.2f} | – | {floor_ms:.2f} | – |",
             "", f"Target: ADRQN ≥ 0.8× DQN. End-to-end training at train_freq 4: ADRQN {adrqn_train:.1f} steps/s, "
             f"DQN {dqn_train:.1f} steps/s ({adrqn_train / dqn_train:.2f}×); the networks' multiply-add ratio per update "
             f"is {adrqn_macs / dqn_macs:.1f}×, so a ratio near 1/{adrqn_macs / dqn_macs:.0f} is the model's inherent cost.", ""]

@@ -269,6 +269,10 @@ class ADRQN(DQN):
         envs_reset = reset_num_timesteps or self._last_obs is None
         result = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
         assert self.env is not None
+        if not reset_num_timesteps:
+            # A checkpoint saved by a callback is written before the step in flight is counted in ``_n_calls``:
+            # re-derive the target-update phase from the step count so that a resumed run keeps the same phase.
+            self._n_calls = self.num_timesteps // self.env.num_envs
         if envs_reset:
             # The running episodes were cut by env.reset(): close them so no window joins them to the new ones.
             self.replay_buffer.truncate_last_trajectory()
