@@ -8,11 +8,11 @@ import argparse
 import json
 import multiprocessing as mp
 import platform
-import re
 import time
 from pathlib import Path
 
 import numpy as np
+from _report import write_section  # benchmarks/ is on sys.path when run as a script
 
 RESULTS = Path(__file__).resolve().parent.parent / "docs" / "results.md"
 SECTION = "flicker-cartpole"
@@ -90,10 +90,7 @@ def main():
     print(table)
     print(json.dumps(rows))
     if not args.no_write:
-        text = RESULTS.read_text() if RESULTS.exists() else "# Results\n\nMeasured results, each with the command that produced it.\n\n"
-        pattern = re.compile(f"<!-- {SECTION} -->.*?<!-- /{SECTION} -->\n", re.S)
-        text = pattern.sub(lambda _: section, text) if pattern.search(text) else text + "\n" + section
-        RESULTS.write_text(text)
+        write_section(RESULTS, SECTION, section, "Results")
 
 
 if __name__ == "__main__":

@@ -8,10 +8,11 @@ probability (Figs. 4–5). Writes CSV/PNG files under docs/figures/ and a sectio
 
 import argparse
 import multiprocessing as mp
-import re
 import shutil
 import time
 from pathlib import Path
+
+from _report import write_section  # benchmarks/ is on sys.path when run as a script
 
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "docs" / "results.md"
@@ -106,10 +107,7 @@ def main():
     )
     print(section)
     if not args.no_write:
-        text = RESULTS.read_text() if RESULTS.exists() else "# Results\n\n"
-        pattern = re.compile(f"<!-- {re.escape(section_id)} -->.*?<!-- /{re.escape(section_id)} -->\n", re.S)
-        text = pattern.sub(lambda _: section, text) if pattern.search(text) else text + "\n" + section
-        RESULTS.write_text(text)
+        write_section(RESULTS, section_id, section, "Results")
 
 
 if __name__ == "__main__":

@@ -6,13 +6,13 @@ sampled window and recording resident memory once per buffer cycle. Writes its t
 
 import argparse
 import os
-import re
 import time
 from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 import psutil
+from _report import write_section  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
 from gymnasium import spaces
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.monitor import Monitor
@@ -113,10 +113,7 @@ def main():
                f"Command:\n\n```bash\n{cmd}\n```\n\n{summary}\n\n" + "\n".join(lines) + f"\n<!-- /{SECTION} -->\n")
     print(section)
     if not args.no_write:
-        text = DOC.read_text() if DOC.exists() else "# Benchmarks\n\n"
-        pattern = re.compile(f"<!-- {SECTION} -->.*?<!-- /{SECTION} -->\n", re.S)
-        text = pattern.sub(lambda _: section, text) if pattern.search(text) else text + "\n" + section
-        DOC.write_text(text)
+        write_section(DOC, SECTION, section, "Benchmarks")
     if soak.bad:
         raise SystemExit(f"{soak.bad} invalid windows")
 

@@ -18,13 +18,13 @@ import argparse
 import gc
 import os
 import platform
-import re
 import time
 from pathlib import Path
 
 import numpy as np
 import psutil
 import torch as th
+from _report import write_section  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
 from gymnasium import spaces
 from stable_baselines3 import DQN
 from stable_baselines3.common.buffers import ReplayBuffer
@@ -318,7 +318,7 @@ def main():
             f"| time to fill it through `add` | {fill_s:.1f} s |",
             f"| sample 32 windows of 10 | {sample_full * 1e3:.2f} ms = {sample_full / full * 100:.1f}% of one update |",
             "", "Targets: ≤ 1.1× one frame plus the small per-transition fields; sampling ≤ 10% of one update.", ""]
-    del buffer
+    buffer = None  # release the 2.6 GiB before the scaling runs
     gc.collect()
 
     # 5. Scaling
@@ -339,10 +339,7 @@ def main():
                + "\n".join(out) + f"\n<!-- /{SECTION} -->\n")
     print(section)
     if not args.no_write:
-        text = DOC.read_text() if DOC.exists() else "# Benchmarks\n\nEach table was produced by the command above it.\n\n"
-        pattern = re.compile(f"<!-- {SECTION} -->.*?<!-- /{SECTION} -->\n", re.S)
-        text = pattern.sub(lambda _: section, text) if pattern.search(text) else text + "\n" + section
-        DOC.write_text(text)
+        write_section(DOC, SECTION, section, "Benchmarks")
 
 
 if __name__ == "__main__":

@@ -12,7 +12,7 @@ import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.callbacks import CheckpointCallback, EvalCallback
 from stable_baselines3.common.evaluation import evaluate_policy
-from stable_baselines3.common.vec_env import VecEnv
+from stable_baselines3.common.vec_env import VecEnv, VecTransposeImage
 
 from sb3_adrqn.adrqn import ADRQN, DDRQN, DRQN
 from sb3_adrqn.envs import make_flicker_atari_env, make_flicker_env, pomdp_wrapper
@@ -165,6 +165,8 @@ def train(
     callbacks = []
     if eval_freq > 0:
         eval_env = make_env(env, n_envs=1, flicker=flicker, seed=seed + 20_000, prev_action=uses_action, training=False)
+        if isinstance(model.get_env(), VecTransposeImage):  # as SB3 did for the training env
+            eval_env = VecTransposeImage(eval_env)
         callbacks.append(EvalCallback(eval_env, eval_freq=max(eval_freq // n_envs, 1), n_eval_episodes=eval_episodes,
                                       log_path=str(run_dir), best_model_save_path=str(run_dir), verbose=0))
     if checkpoint_freq > 0:
@@ -181,7 +183,8 @@ def train(
     results = dict(
         algo=algo, env=env, flicker=flicker, timesteps=int(model.num_timesteps), seed=seed,
         eval_episodes=eval_episodes, mean_reward=test["mean_reward"], std_reward=test["std_reward"],
-        train_seconds=round(train_seconds, 1), model_path=str(model_path), resumed_from=str(checkpoint[0]) if checkpoint else None,
+        train_seconds=round(train_seconds, 1), model_path=str(model_path),
+        resumed_from=str(checkpoint[0]) if checkpoint else None,
     )
     (run_dir / "results.json").write_text(json.dumps(results, indent=2))
     return results

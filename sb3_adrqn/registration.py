@@ -1,8 +1,8 @@
 """Gymnasium ids for the POMDPs, registered when ``sb3_adrqn`` is imported, so that users and the RL Zoo can
 ``gym.make`` them: ``FlickerCartPole-v1`` (CartPole-v1 with each observation blanked with probability
-``flicker_prob``, 0.5 by default), ``FlickerAcrobot-v1``, and MinAtar's ids when ``minatar`` is installed
-(pixel POMDPs small enough for a CPU; add ``BinaryToImage`` for the CNN policies). The previous action is the agent's input, not part of the POMDP: add it with
-``PrevActionWrapper`` (the Zoo YAMLs do it through ``env_wrapper``)."""
+``flicker_prob``, 0.5 by default), ``FlickerAcrobot-v1``, and MinAtar's ids when ``minatar`` is installed (pixel
+POMDPs small enough for a CPU; add ``BinaryToImage`` for the CNN policies). The previous action is the agent's
+input, not part of the POMDP: add it with ``PrevActionWrapper`` (the Zoo YAMLs do it through ``env_wrapper``)."""
 
 from typing import Any
 

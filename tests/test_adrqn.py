@@ -5,12 +5,12 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
+from envs import CueMemoryEnv, TinyImageEnv
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.vec_env import DummyVecEnv
 
-from envs import CueMemoryEnv, TinyImageEnv
 from sb3_adrqn import ADRQN, DDRQN, DRQN, paper_hyperparameters
 from sb3_adrqn.common.buffers import RecurrentSequenceReplayBuffer
 from sb3_adrqn.envs import make_flicker_env

@@ -81,7 +81,9 @@ def test_windows_never_mix_episodes_or_envs(n_envs, per_env, steps, seq_len, see
         return
     rng = np.random.default_rng(seed)
     np.random.seed(seed)
-    buffer = RecurrentSequenceReplayBuffer(per_env * n_envs, OBS_SPACE, spaces.Discrete(N_ACTIONS), "cpu", n_envs, sequence_length=seq_len)
+    buffer = RecurrentSequenceReplayBuffer(
+        per_env * n_envs, OBS_SPACE, spaces.Discrete(N_ACTIONS), "cpu", n_envs, sequence_length=seq_len
+    )
     heads = fill(buffer, n_envs, steps, rng)
     samples = buffer.sample(64)
     assert samples.observations.shape == (64, seq_len + 1, 4)

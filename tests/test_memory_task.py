@@ -3,11 +3,11 @@
 import time
 
 import pytest
+from envs import CueMemoryEnv
 from stable_baselines3 import DQN
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 
-from envs import CueMemoryEnv
 from sb3_adrqn import ADRQN
 from sb3_adrqn.wrappers import PrevActionWrapper
 

@@ -21,7 +21,8 @@ ACTIONS = spaces.Discrete(N_ACTIONS)
 
 def make_policy(action_input="coupled", space=VEC, cls=MlpLstmPolicy, **kwargs):
     th.manual_seed(0)
-    return cls(space, ACTIONS, constant_fn(1e-3), lstm_hidden_size=16, action_embedding_dim=8, action_input=action_input, **kwargs)
+    return cls(space, ACTIONS, constant_fn(1e-3), lstm_hidden_size=16, action_embedding_dim=8, action_input=action_input,
+               **kwargs)
 
 
 def random_sequence(space, n_envs, steps, rng):
@@ -108,7 +109,11 @@ def test_paper_cnn_sizes():
 
 def test_multi_input_policy():
     space = spaces.Dict(
-        {"a": spaces.Box(-1, 1, (3,), dtype=np.float32), "b": spaces.Box(-1, 1, (2,), dtype=np.float32), "prev_action": ACTIONS}
+        {
+            "a": spaces.Box(-1, 1, (3,), dtype=np.float32),
+            "b": spaces.Box(-1, 1, (2,), dtype=np.float32),
+            "prev_action": ACTIONS,
+        }
     )
     policy = make_policy("coupled", space=space, cls=MultiInputLstmPolicy)
     space.seed(0)

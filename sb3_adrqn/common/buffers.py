@@ -111,7 +111,9 @@ class RecurrentSequenceReplayBuffer(ReplayBuffer):
         self.handle_timeout_termination = handle_timeout_termination
 
         size, n = self.buffer_size, self.n_envs
-        self.observations = _map(lambda _, key: np.zeros((size, n, *self._space(key).shape), self._space(key).dtype), self._keys())
+        self.observations = _map(
+            lambda _, key: np.zeros((size, n, *self._space(key).shape), self._space(key).dtype), self._keys()
+        )
         self.actions = np.zeros((size, n), dtype=np.int64)
         self.rewards = np.zeros((size, n), dtype=np.float32)
         # SB3 semantics: ``dones`` marks every episode end, ``timeouts`` those that were time-limit truncations.
