@@ -195,3 +195,40 @@ def test_load_into_env_with_other_spaces(tmp_path):
     other = DummyVecEnv([lambda: PrevActionWrapper(gym.make("Acrobot-v1"))])
     with pytest.raises(ValueError, match="spaces do not match"):
         ADRQN.load(tmp_path / "m.zip", env=other)
+
+
+def test_double_q_target_uses_online_argmax_and_target_values():
+    env = make_flicker_env("CartPole-v1", seed=0)
+    model = ADRQN("MlpLstmPolicy", env, policy_kwargs=SMALL, double_q=True, learning_rate=0.0, seed=0, **FAST)
+    model.learn(200)
+    with th.no_grad():  # make the two nets differ so that the choice matters
+        for p in model.q_net_target.parameters():
+            p.add_(0.1 * th.randn_like(p))
+    np.random.seed(3)
+    data = model.replay_buffer.sample(8)
+    with th.no_grad():
+        online_next = model.q_net.q_values_sequence(data.observations)[:, 1:]
+        target_next = model.q_net_target.q_values_sequence(data.observations)[:, 1:]
+    chosen = online_next.argmax(dim=2, keepdim=True)
+    expected = data.rewards + (1 - data.dones) * model.gamma * target_next.gather(2, chosen).squeeze(-1)
+    plain = data.rewards + (1 - data.dones) * model.gamma * target_next.max(dim=2).values
+    assert not th.allclose(expected, plain)  # double Q differs from the max of the target net here
+    # Recompute the loss as train() does and compare with the logged one (learning_rate=0: weights unchanged).
+    current = model.q_net.q_values_sequence({k: v[:, :10] for k, v in data.observations.items()})
+    current = current.gather(2, data.actions.unsqueeze(-1)).squeeze(-1)
+    expected_loss = (th.nn.functional.smooth_l1_loss(current, expected, reduction="none") * data.mask).sum() / data.mask.sum()
+    model.set_logger(configure(None, []))
+    np.random.seed(3)
+    model.train(gradient_steps=1, batch_size=8)
+    assert model.logger.name_to_value["train/loss"] == pytest.approx(expected_loss.item(), rel=1e-5)
+
+
+def test_dueling_head():
+    env = make_flicker_env("CartPole-v1", seed=0)
+    model = ADRQN("MlpLstmPolicy", env, policy_kwargs=dict(SMALL, dueling=True, net_arch=[8]), **FAST)
+    head = model.q_net.q_net
+    latent = th.randn(5, 16)
+    value, advantage = head.value(latent), head.advantage(latent)
+    th.testing.assert_close(head(latent), value + advantage - advantage.mean(dim=1, keepdim=True))
+    model.learn(200)
+    assert model._n_updates > 0

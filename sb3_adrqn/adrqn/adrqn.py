@@ -89,6 +89,8 @@ class ADRQN(DQN):
     :param exploration_final_eps: Final value of random action probability
     :param max_grad_norm: The maximum value for the gradient clipping
     :param loss: TD loss, ``"huber"`` (SB3's DQN default) or ``"mse"`` (the paper's squared TD error)
+    :param double_q: Double Q-learning (van Hasselt et al. 2016): the online net chooses the next action and the target
+        net values it. Off by default (the paper uses the max of the target net).
     :param stats_window_size: Window size for the rollout logging, specifying the number of episodes to average
         the reported success rate, mean episode length, and mean reward over
     :param tensorboard_log: The log location for tensorboard (if None, no logging)
@@ -131,6 +133,7 @@ class ADRQN(DQN):
         exploration_final_eps: float = 0.05,
         max_grad_norm: float = 10,
         loss: Literal["huber", "mse"] = "huber",
+        double_q: bool = False,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
         policy_kwargs: dict[str, Any] | None = None,
@@ -184,6 +187,7 @@ class ADRQN(DQN):
         )
         self.sequence_length = int(sequence_length)
         self.loss = loss
+        self.double_q = double_q
         self._last_lstm_states: RNNStates | None = None
         self._warned_small_buffer = False
         if _init_setup_model:
@@ -338,13 +342,22 @@ class ADRQN(DQN):
             data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
             mask = data.mask
             n_valid = mask.sum().clamp(min=1.0)
+            if self.double_q:
+                # One online pass over all L + 1 observations serves both the current Q-values (steps 0..L-1, with
+                # gradient) and the choice of the next actions (steps 1..L, detached).
+                online_q = self.q_net.q_values_sequence(data.observations)
+                current_q, next_actions = online_q[:, :length], online_q[:, 1:].detach().argmax(dim=2, keepdim=True)
+            else:
+                # The online net needs only the first L observations (the LSTM is causal).
+                current_q = self.q_net.q_values_sequence(_slice_time(data.observations, length))
             with th.no_grad():
                 # Q(h_t, a_t, o_{t+1}, ·; θ⁻) for t = 0..L-1: the target net over all L + 1 observations.
-                next_q = self.q_net_target.q_values_sequence(data.observations)[:, 1:].max(dim=2).values
+                target_all = self.q_net_target.q_values_sequence(data.observations)[:, 1:]
+                if self.double_q:
+                    next_q = th.gather(target_all, dim=2, index=next_actions).squeeze(-1)
+                else:
+                    next_q = target_all.max(dim=2).values
                 target_q = data.rewards + (1.0 - data.dones) * self.gamma * next_q
-            # The online net needs only the first L observations (the LSTM is causal).
-            current_obs = _slice_time(data.observations, length)
-            current_q = self.q_net.q_values_sequence(current_obs)
             current_q = th.gather(current_q, dim=2, index=data.actions.unsqueeze(-1)).squeeze(-1)
             if self.loss == "huber":
                 per_step = F.smooth_l1_loss(current_q, target_q, reduction="none")

@@ -43,6 +43,7 @@ class RecurrentQNetwork(BaseModel):
     :param net_arch: Hidden layers of the Q head after the LSTM (``[]``: a single linear layer, the paper's).
     :param activation_fn: Activation of the Q head's hidden layers.
     :param normalize_images: Whether to divide images by 255.
+    :param dueling: Dueling head (Wang et al. 2016): ``Q = V + A - mean_a A``, each stream with ``net_arch``.
     """
 
     action_space: spaces.Discrete
@@ -60,10 +61,12 @@ class RecurrentQNetwork(BaseModel):
         net_arch: list[int] | None = None,
         activation_fn: type[nn.Module] = nn.ReLU,
         normalize_images: bool = True,
+        dueling: bool = False,
     ) -> None:
         super().__init__(
             observation_space, action_space, features_extractor=features_extractor, normalize_images=normalize_images
         )
+        self.dueling = dueling
         self.lstm_hidden_size = lstm_hidden_size
         self.n_lstm_layers = n_lstm_layers
         self.action_input = action_input
@@ -81,7 +84,12 @@ class RecurrentQNetwork(BaseModel):
             self.lstm = nn.LSTM(obs_dim + act_dim, lstm_hidden_size, num_layers=n_lstm_layers, batch_first=True)
             self.action_lstm = None
         self.state_size = self.lstm_hidden_size + self.action_lstm_hidden_size
-        self.q_net = nn.Sequential(*create_mlp(self.state_size, int(action_space.n), self.net_arch, activation_fn))
+        n_actions = int(action_space.n)
+        self.q_net: nn.Module = (
+            DuelingHead(self.state_size, n_actions, self.net_arch, activation_fn)
+            if dueling
+            else nn.Sequential(*create_mlp(self.state_size, n_actions, self.net_arch, activation_fn))
+        )
 
     @property
     def lstm_state_shape(self) -> tuple[int, int]:
@@ -150,9 +158,30 @@ class RecurrentQNetwork(BaseModel):
                 action_lstm_hidden_size=self.action_lstm_hidden_size or None,
                 net_arch=self.net_arch,
                 activation_fn=self.activation_fn,
+                dueling=self.dueling,
             )
         )
         return data
+
+
+class DuelingHead(nn.Module):
+    """
+    Dueling Q head: a value stream and an advantage stream on the LSTM output, ``Q = V + A - mean_a A``.
+
+    :param in_dim: Size of the LSTM output.
+    :param n_actions: Number of actions.
+    :param net_arch: Hidden layers of each stream.
+    :param activation_fn: Activation of the hidden layers.
+    """
+
+    def __init__(self, in_dim: int, n_actions: int, net_arch: list[int], activation_fn: type[nn.Module]) -> None:
+        super().__init__()
+        self.value = nn.Sequential(*create_mlp(in_dim, 1, net_arch, activation_fn))
+        self.advantage = nn.Sequential(*create_mlp(in_dim, n_actions, net_arch, activation_fn))
+
+    def forward(self, latent: th.Tensor) -> th.Tensor:
+        advantage = self.advantage(latent)
+        return self.value(latent) + advantage - advantage.mean(dim=-1, keepdim=True)
 
 
 @contextmanager
@@ -202,6 +231,7 @@ class RecurrentDQNPolicy(BasePolicy):
     :param action_embedding_dim: Units of the dense embedding of the one-hot previous action (512 in the paper).
     :param action_input: ``"coupled"`` (ADRQN, default), ``"decoupled"`` (DDRQN) or ``"none"`` (DRQN).
     :param action_lstm_hidden_size: Units of the action LSTM of the decoupled variant (default: ``lstm_hidden_size``).
+    :param dueling: Dueling Q head (value and advantage streams after the LSTM); off by default (the paper's head).
     """
 
     q_net: RecurrentQNetwork
@@ -225,6 +255,7 @@ class RecurrentDQNPolicy(BasePolicy):
         action_embedding_dim: int = 512,
         action_input: ActionInput = "coupled",
         action_lstm_hidden_size: int | None = None,
+        dueling: bool = False,
     ) -> None:
         if not isinstance(action_space, spaces.Discrete):
             raise ValueError(f"RecurrentDQNPolicy needs a Discrete action space, got {action_space}")
@@ -249,6 +280,7 @@ class RecurrentDQNPolicy(BasePolicy):
         self.action_embedding_dim = action_embedding_dim
         self.action_input = action_input
         self.action_lstm_hidden_size = action_lstm_hidden_size
+        self.dueling = dueling
         self._build(lr_schedule)
 
     def _make_features_extractor(self) -> ActionObservationExtractor:
@@ -283,6 +315,7 @@ class RecurrentDQNPolicy(BasePolicy):
             net_arch=self.net_arch,
             activation_fn=self.activation_fn,
             normalize_images=self.normalize_images,
+            dueling=self.dueling,
         ).to(self.device)
 
     @property
@@ -360,6 +393,7 @@ class RecurrentDQNPolicy(BasePolicy):
                 action_embedding_dim=self.action_embedding_dim,
                 action_input=self.action_input,
                 action_lstm_hidden_size=self.action_lstm_hidden_size,
+                dueling=self.dueling,
             )
         )
         return data
