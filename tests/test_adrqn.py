@@ -232,3 +232,13 @@ def test_dueling_head():
     th.testing.assert_close(head(latent), value + advantage - advantage.mean(dim=1, keepdim=True))
     model.learn(200)
     assert model._n_updates > 0
+
+
+def test_burn_in_training():
+    env = make_flicker_env("CartPole-v1", seed=0)
+    model = ADRQN("MlpLstmPolicy", env, policy_kwargs=SMALL, sequence_length=6, burn_in=4, **FAST)
+    assert model.replay_buffer.sequence_length == 10  # windows of burn_in + sequence_length
+    model.learn(200)
+    assert model._n_updates > 0 and np.isfinite(model.logger.name_to_value.get("train/loss", 0.0))
+    with pytest.raises(ValueError, match="burn_in"):
+        ADRQN("MlpLstmPolicy", env, burn_in=-1)

@@ -139,3 +139,19 @@ def test_predict_rejects_a_state_of_the_wrong_shape():
     obs = {"obs": np.zeros((2, 5), dtype=np.float32), "prev_action": np.array([0, 1])}
     with pytest.raises(ValueError, match="n_layers, n_envs, hidden"):
         policy.predict(obs, state=(np.zeros((1, 3, 16)), np.zeros((1, 3, 16))))
+
+
+def test_burn_in_steps_carry_no_gradient_and_keep_values():
+    policy = make_policy("coupled")
+    VEC.seed(2)
+    steps = random_sequence(VEC, n_envs=4, steps=9, rng=None)
+    obs = {k: th.as_tensor(np.stack([o[k] for o in steps], axis=1)) for k in VEC.spaces}
+    obs["obs"] = obs["obs"].float().requires_grad_(True)
+    q_burn = policy.q_net.q_values_sequence(obs, burn_in=3)
+    assert q_burn.shape == (4, 6, N_ACTIONS)
+    with th.no_grad():
+        th.testing.assert_close(q_burn, policy.q_net.q_values_sequence(obs)[:, 3:])
+    q_burn.sum().backward()
+    grad = obs["obs"].grad
+    assert (grad[:, :3] == 0).all()  # the warm-up steps get no gradient
+    assert (grad[:, 3:].abs().sum(dim=(0, 2)) > 0).all()

@@ -15,7 +15,13 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedul
 from stable_baselines3.dqn import DQN
 from torch.nn import functional as F
 
-from sb3_adrqn.adrqn.policies import CnnLstmPolicy, MlpLstmPolicy, MultiInputLstmPolicy, RecurrentDQNPolicy
+from sb3_adrqn.adrqn.policies import (
+    CnnLstmPolicy,
+    MlpLstmPolicy,
+    MultiInputLstmPolicy,
+    RecurrentDQNPolicy,
+    slice_time,
+)
 from sb3_adrqn.common.buffers import RecurrentSequenceReplayBuffer
 from sb3_adrqn.common.type_aliases import RNNStates
 
@@ -89,6 +95,8 @@ class ADRQN(DQN):
     :param exploration_final_eps: Final value of random action probability
     :param max_grad_norm: The maximum value for the gradient clipping
     :param loss: TD loss, ``"huber"`` (SB3's DQN default) or ``"mse"`` (the paper's squared TD error)
+    :param burn_in: R2D2's burn-in: the buffer samples windows of ``burn_in + sequence_length`` steps and the first
+        ``burn_in`` only warm up the LSTM state (no gradient, no loss). 0 (default) is the paper's zero-state start.
     :param double_q: Double Q-learning (van Hasselt et al. 2016): the online net chooses the next action and the target
         net values it. Off by default (the paper uses the max of the target net).
     :param stats_window_size: Window size for the rollout logging, specifying the number of episodes to average
@@ -134,6 +142,7 @@ class ADRQN(DQN):
         max_grad_norm: float = 10,
         loss: Literal["huber", "mse"] = "huber",
         double_q: bool = False,
+        burn_in: int = 0,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
         policy_kwargs: dict[str, Any] | None = None,
@@ -152,6 +161,8 @@ class ADRQN(DQN):
             raise ValueError(f"loss must be one of {LOSSES}, got {loss!r}")
         if int(sequence_length) < 1:
             raise ValueError(f"sequence_length must be >= 1, got {sequence_length}")
+        if int(burn_in) < 0:
+            raise ValueError(f"burn_in must be >= 0, got {burn_in}")
         policy_kwargs = dict(policy_kwargs or {})
         action_input = policy_kwargs.setdefault("action_input", self.default_action_input)
         if type(self) is not ADRQN and action_input != self.default_action_input:
@@ -188,6 +199,7 @@ class ADRQN(DQN):
         self.sequence_length = int(sequence_length)
         self.loss = loss
         self.double_q = double_q
+        self.burn_in = int(burn_in)
         self._last_lstm_states: RNNStates | None = None
         self._warned_small_buffer = False
         if _init_setup_model:
@@ -201,12 +213,13 @@ class ADRQN(DQN):
                 f"{type(self).__name__} trains on sequences and needs a RecurrentSequenceReplayBuffer, "
                 f"got {self.replay_buffer_class.__name__}"
             )
-        given = self.replay_buffer_kwargs.get("sequence_length", self.sequence_length)
-        if given != self.sequence_length:
+        window = self.burn_in + self.sequence_length  # the buffer samples burn-in and training steps together
+        given = self.replay_buffer_kwargs.get("sequence_length", window)
+        if given != window:
             raise ValueError(
-                f"replay_buffer_kwargs['sequence_length']={given} contradicts sequence_length={self.sequence_length}"
+                f"replay_buffer_kwargs['sequence_length']={given} contradicts burn_in + sequence_length={window}"
             )
-        self.replay_buffer_kwargs = {**self.replay_buffer_kwargs, "sequence_length": self.sequence_length}
+        self.replay_buffer_kwargs = {**self.replay_buffer_kwargs, "sequence_length": window}
         super()._setup_model()
 
     # -- acting --------------------------------------------------------------------------------------------------
@@ -317,7 +330,7 @@ class ADRQN(DQN):
                 ("observation_space", self.observation_space, loaded.observation_space),
                 ("action_space", self.action_space, loaded.action_space),
                 ("n_envs", self.n_envs, loaded.n_envs),
-                ("sequence_length", self.sequence_length, loaded.sequence_length),
+                ("sequence_length", self.burn_in + self.sequence_length, loaded.sequence_length),
             ):
                 if mine != theirs:
                     problems.append(f"{name} is {theirs} in the file but {mine} in this model")
@@ -337,28 +350,30 @@ class ADRQN(DQN):
         self.policy.set_training_mode(True)
         self._update_learning_rate(self.policy.optimizer)
         losses, q_means = [], []
-        length = self.sequence_length
+        length, burn_in = self.sequence_length, self.burn_in
         for _ in range(gradient_steps):
             data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
-            mask = data.mask
+            # Steps burn_in .. burn_in + L - 1 are trained; the burn-in steps only warm up the state.
+            actions, rewards, dones, mask = (x[:, burn_in:] for x in (data.actions, data.rewards, data.dones, data.mask))
             n_valid = mask.sum().clamp(min=1.0)
             if self.double_q:
                 # One online pass over all L + 1 observations serves both the current Q-values (steps 0..L-1, with
                 # gradient) and the choice of the next actions (steps 1..L, detached).
-                online_q = self.q_net.q_values_sequence(data.observations)
+                online_q = self.q_net.q_values_sequence(data.observations, burn_in=burn_in)
                 current_q, next_actions = online_q[:, :length], online_q[:, 1:].detach().argmax(dim=2, keepdim=True)
             else:
                 # The online net needs only the first L observations (the LSTM is causal).
-                current_q = self.q_net.q_values_sequence(_slice_time(data.observations, length))
+                current_obs = slice_time(data.observations, 0, burn_in + length)
+                current_q = self.q_net.q_values_sequence(current_obs, burn_in=burn_in)
             with th.no_grad():
                 # Q(h_t, a_t, o_{t+1}, ·; θ⁻) for t = 0..L-1: the target net over all L + 1 observations.
-                target_all = self.q_net_target.q_values_sequence(data.observations)[:, 1:]
+                target_all = self.q_net_target.q_values_sequence(data.observations, burn_in=burn_in)[:, 1:]
                 if self.double_q:
                     next_q = th.gather(target_all, dim=2, index=next_actions).squeeze(-1)
                 else:
                     next_q = target_all.max(dim=2).values
-                target_q = data.rewards + (1.0 - data.dones) * self.gamma * next_q
-            current_q = th.gather(current_q, dim=2, index=data.actions.unsqueeze(-1)).squeeze(-1)
+                target_q = rewards + (1.0 - dones) * self.gamma * next_q
+            current_q = th.gather(current_q, dim=2, index=actions.unsqueeze(-1)).squeeze(-1)
             if self.loss == "huber":
                 per_step = F.smooth_l1_loss(current_q, target_q, reduction="none")
             else:
@@ -419,8 +434,3 @@ class DDRQN(ADRQN):
 
     default_action_input = "decoupled"
 
-
-def _slice_time(obs: th.Tensor | dict[str, th.Tensor], length: int) -> th.Tensor | dict[str, th.Tensor]:
-    if isinstance(obs, dict):
-        return {key: value[:, :length] for key, value in obs.items()}
-    return obs[:, :length]

@@ -131,21 +131,33 @@ class RecurrentQNetwork(BaseModel):
         latent, new_state = self._recurrent(features.unsqueeze(1), state)
         return self.q_net(latent.squeeze(1)), new_state
 
-    def q_values_sequence(self, obs: PyTorchObs, lstm_states: TorchRNNStates | None = None) -> th.Tensor:
+    def q_values_sequence(
+        self, obs: PyTorchObs, lstm_states: TorchRNNStates | None = None, burn_in: int = 0
+    ) -> th.Tensor:
         """
         Q-values for whole sequences (training), one ``nn.LSTM`` call over all steps.
 
         :param obs: Observations ``[B, T, ...]`` (a dict of such tensors for Dict spaces).
         :param lstm_states: Initial state, zeros when ``None`` (the paper's random updates).
-        :return: Q-values ``[B, T, n_actions]``.
+        :param burn_in: The first ``burn_in`` steps only warm up the state, without gradient, and get no Q-values.
+        :return: Q-values ``[B, T - burn_in, n_actions]``.
         """
+        if burn_in > 0:
+            with th.no_grad():
+                lstm_states = self._recurrent(self._sequence_features(slice_time(obs, 0, burn_in)), lstm_states)[1]
+            obs = slice_time(obs, burn_in, None)
+        latent, _ = self._recurrent(self._sequence_features(obs), lstm_states)
+        return self.q_net(latent)
+
+    def _sequence_features(self, obs: PyTorchObs) -> th.Tensor:
+        """Features ``[B, T, F]`` of ``[B, T, ...]`` observations, with one extractor pass over all ``B × T``."""
         first = obs[next(iter(obs))] if isinstance(obs, dict) else obs
         batch, steps = first.shape[:2]
-        flat = {k: v.reshape(batch * steps, *v.shape[2:]) for k, v in obs.items()} if isinstance(obs, dict) else None
-        features = self.extract_features(flat if flat is not None else obs.reshape(batch * steps, *obs.shape[2:]),
-                                         self.features_extractor)  # type: ignore[union-attr]
-        latent, _ = self._recurrent(features.reshape(batch, steps, -1), lstm_states)
-        return self.q_net(latent)
+        if isinstance(obs, dict):
+            flat: PyTorchObs = {k: v.reshape(batch * steps, *v.shape[2:]) for k, v in obs.items()}
+        else:
+            flat = obs.reshape(batch * steps, *obs.shape[2:])
+        return self.extract_features(flat, self.features_extractor).reshape(batch, steps, -1)
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
@@ -202,6 +214,13 @@ def _native_cpu_lstm(device: th.device) -> Iterator[None]:
         yield
     finally:
         set_enabled(previous)
+
+
+def slice_time(obs: PyTorchObs, start: int, stop: int | None) -> PyTorchObs:
+    """``obs[:, start:stop]`` for a tensor or a dict of tensors."""
+    if isinstance(obs, dict):
+        return {key: value[:, start:stop] for key, value in obs.items()}
+    return obs[:, start:stop]
 
 
 def _run_lstm(lstm: nn.LSTM, features: th.Tensor, state: TorchRNNStates | None) -> tuple[th.Tensor, TorchRNNStates]:
