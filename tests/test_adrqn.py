@@ -242,3 +242,31 @@ def test_burn_in_training():
     assert model._n_updates > 0 and np.isfinite(model.logger.name_to_value.get("train/loss", 0.0))
     with pytest.raises(ValueError, match="burn_in"):
         ADRQN("MlpLstmPolicy", env, burn_in=-1)
+
+
+def test_n_step_targets_by_hand():
+    from sb3_adrqn.adrqn.adrqn import n_step_targets
+
+    g = 0.9
+    rewards = th.tensor([[1.0, 2.0, 3.0, 4.0, 0.0], [1.0, 1.0, 1.0, 1.0, 1.0]])
+    mask = th.tensor([[1.0, 1.0, 1.0, 1.0, 0.0], [1.0, 1.0, 1.0, 1.0, 1.0]])
+    dones = th.tensor([[0.0, 0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 0.0, 0.0]])  # window 0 ends in a terminal
+    next_q = th.tensor([[10.0, 20.0, 30.0, 40.0, 50.0], [5.0, 5.0, 5.0, 5.0, 7.0]])
+    y = n_step_targets(rewards, dones, mask, next_q, g, n_steps=3)
+    # Window 0: t=0 → 1 + .9·2 + .81·3 + .729·Q(t=2)=30; t=1 → 2 + .9·3 + .81·4 (terminal: no bootstrap);
+    # t=3 → 4 (terminal); window 1: t=3 → two steps left: 1 + .9·1 + .81·Q(t=4)=7; t=4 → 1 + .9·7.
+    expected0 = [1 + g * 2 + g**2 * 3 + g**3 * 30, 2 + g * 3 + g**2 * 4, 3 + g * 4, 4.0]
+    th.testing.assert_close(y[0, :4], th.tensor(expected0))
+    th.testing.assert_close(y[1, 3], th.tensor(1 + g * 1 + g**2 * 7))
+    th.testing.assert_close(y[1, 4], th.tensor(1 + g * 7))
+    one = n_step_targets(rewards, dones, mask, next_q, g, n_steps=1)
+    th.testing.assert_close(one * mask, (rewards + (1 - dones) * g * next_q) * mask)  # n=1: the one-step target
+
+
+def test_n_steps_training():
+    env = make_flicker_env("CartPole-v1", seed=0)
+    model = ADRQN("MlpLstmPolicy", env, policy_kwargs=SMALL, n_steps=3, **FAST)
+    model.learn(200)
+    assert model._n_updates > 0
+    with pytest.raises(ValueError, match="n_steps"):
+        ADRQN("MlpLstmPolicy", env, n_steps=0)

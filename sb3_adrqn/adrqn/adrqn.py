@@ -97,6 +97,9 @@ class ADRQN(DQN):
     :param loss: TD loss, ``"huber"`` (SB3's DQN default) or ``"mse"`` (the paper's squared TD error)
     :param burn_in: R2D2's burn-in: the buffer samples windows of ``burn_in + sequence_length`` steps and the first
         ``burn_in`` only warm up the LSTM state (no gradient, no loss). 0 (default) is the paper's zero-state start.
+    :param n_steps: n-step returns computed inside each window: ``Σ_k γ^k r_{t+k}`` over up to ``n_steps`` real steps
+        of the window (fewer at its end), then ``γ^m`` times the target value unless the episode terminated. 1
+        (default) is the paper's one-step target.
     :param double_q: Double Q-learning (van Hasselt et al. 2016): the online net chooses the next action and the target
         net values it. Off by default (the paper uses the max of the target net).
     :param stats_window_size: Window size for the rollout logging, specifying the number of episodes to average
@@ -143,6 +146,7 @@ class ADRQN(DQN):
         loss: Literal["huber", "mse"] = "huber",
         double_q: bool = False,
         burn_in: int = 0,
+        n_steps: int = 1,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
         policy_kwargs: dict[str, Any] | None = None,
@@ -163,6 +167,8 @@ class ADRQN(DQN):
             raise ValueError(f"sequence_length must be >= 1, got {sequence_length}")
         if int(burn_in) < 0:
             raise ValueError(f"burn_in must be >= 0, got {burn_in}")
+        if int(n_steps) < 1:
+            raise ValueError(f"n_steps must be >= 1, got {n_steps}")
         policy_kwargs = dict(policy_kwargs or {})
         action_input = policy_kwargs.setdefault("action_input", self.default_action_input)
         if type(self) is not ADRQN and action_input != self.default_action_input:
@@ -200,6 +206,7 @@ class ADRQN(DQN):
         self.loss = loss
         self.double_q = double_q
         self.burn_in = int(burn_in)
+        self.n_steps = int(n_steps)
         self._last_lstm_states: RNNStates | None = None
         self._warned_small_buffer = False
         if _init_setup_model:
@@ -372,7 +379,7 @@ class ADRQN(DQN):
                     next_q = th.gather(target_all, dim=2, index=next_actions).squeeze(-1)
                 else:
                     next_q = target_all.max(dim=2).values
-                target_q = rewards + (1.0 - dones) * self.gamma * next_q
+                target_q = n_step_targets(rewards, dones, mask, next_q, self.gamma, self.n_steps)
             current_q = th.gather(current_q, dim=2, index=actions.unsqueeze(-1)).squeeze(-1)
             if self.loss == "huber":
                 per_step = F.smooth_l1_loss(current_q, target_q, reduction="none")
@@ -415,6 +422,32 @@ class ADRQN(DQN):
 
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "_last_lstm_states", "_warned_small_buffer"]
+
+
+def n_step_targets(
+    rewards: th.Tensor, dones: th.Tensor, mask: th.Tensor, next_q: th.Tensor, gamma: float, n_steps: int
+) -> th.Tensor:
+    """
+    n-step TD targets inside windows, all ``[B, L]``: for step ``t`` with ``m = min(n_steps, real steps left from t)``,
+    ``y_t = Σ_{k<m} γ^k r_{t+k} + γ^m (1 - done_{t+m-1}) next_q_{t+m-1}``. A window is cut at its episode's end, so a
+    terminal step can only be its last real step; with ``n_steps=1`` this is the one-step target.
+
+    :param rewards: Rewards ``r_t`` (0 on padding).
+    :param dones: 1 where step ``t`` is terminal (not bootstrapped).
+    :param mask: 1 on the real steps (a prefix of each window).
+    :param next_q: Target value of the next observation of step ``t``.
+    :return: The targets (meaningless where ``mask`` is 0).
+    """
+    length = rewards.shape[1]
+    returns = th.zeros_like(rewards)
+    steps = th.zeros_like(rewards)
+    for k in range(min(n_steps, length)):  # a few tensor ops per k, vectorised over the batch and the window
+        real = F.pad(mask[:, k:], (0, k))
+        returns = returns + (gamma**k) * real * F.pad(rewards[:, k:], (0, k))
+        steps = steps + real
+    last = (th.arange(length, device=rewards.device) + steps.long() - 1).clamp(0, length - 1)
+    bootstrap = (1.0 - dones.gather(1, last)) * next_q.gather(1, last)
+    return returns + th.pow(th.full_like(steps, gamma), steps) * bootstrap
 
 
 class DRQN(ADRQN):
