@@ -15,6 +15,7 @@ from gymnasium import spaces
 from stable_baselines3.common.type_aliases import GymResetReturn, GymStepReturn
 
 PREV_ACTION_KEY = "prev_action"
+PREV_REWARD_KEY = "prev_reward"
 OBS_KEY = "obs"
 
 # Salt mixed into the flicker seed so that the blanking stream is independent of the wrapped env's own RNG
@@ -109,9 +110,11 @@ class PrevActionWrapper(gym.Wrapper):
 
     :param env: Environment with a ``Discrete`` action space.
     :param noop_action: Action reported as "previous" at the start of an episode (Atari's NOOP is 0).
+    :param prev_reward: Also add the previous reward (``"prev_reward"``, ``Box(-inf, inf, (1,))``, 0 after reset),
+        which the policies feed to the action embedding beside the previous action.
     """
 
-    def __init__(self, env: gym.Env, noop_action: int = 0) -> None:
+    def __init__(self, env: gym.Env, noop_action: int = 0, prev_reward: bool = False) -> None:
         super().__init__(env)
         if not isinstance(env.action_space, spaces.Discrete):
             raise ValueError(f"PrevActionWrapper requires a Discrete action space, got {env.action_space}")
@@ -120,6 +123,7 @@ class PrevActionWrapper(gym.Wrapper):
         if not start <= int(noop_action) < start + n_actions:
             raise ValueError(f"noop_action={noop_action} is not an action of {env.action_space}")
         self.noop_action = int(noop_action)
+        self.prev_reward = prev_reward
         # The key stores the action index in [0, n) so that SB3 one-hot encodes it.
         self._start = start
         action_space = spaces.Discrete(n_actions)
@@ -127,17 +131,26 @@ class PrevActionWrapper(gym.Wrapper):
         if isinstance(inner, spaces.Dict):
             if PREV_ACTION_KEY in inner.spaces:
                 raise ValueError(f"The observation space already has a '{PREV_ACTION_KEY}' key: {inner}")
+            if prev_reward and PREV_REWARD_KEY in inner.spaces:
+                raise ValueError(f"The observation space already has a '{PREV_REWARD_KEY}' key: {inner}")
             self._nested = False
-            self.observation_space = spaces.Dict({**inner.spaces, PREV_ACTION_KEY: action_space})
+            extra = {PREV_ACTION_KEY: action_space}
+            base = dict(inner.spaces)
         else:
             self._nested = True
-            self.observation_space = spaces.Dict({OBS_KEY: inner, PREV_ACTION_KEY: action_space})
+            extra = {PREV_ACTION_KEY: action_space}
+            base = {OBS_KEY: inner}
+        if prev_reward:
+            extra[PREV_REWARD_KEY] = spaces.Box(-np.inf, np.inf, shape=(1,), dtype=np.float32)
+        self.observation_space = spaces.Dict({**base, **extra})
 
-    def _observation(self, obs: Any, action: int) -> dict[str, Any]:
-        prev = np.int64(int(action) - self._start)
+    def _observation(self, obs: Any, action: int, reward: SupportsFloat = 0.0) -> dict[str, Any]:
+        extra: dict[str, Any] = {PREV_ACTION_KEY: np.int64(int(action) - self._start)}
+        if self.prev_reward:
+            extra[PREV_REWARD_KEY] = np.array([reward], dtype=np.float32)
         if self._nested:
-            return {OBS_KEY: obs, PREV_ACTION_KEY: prev}
-        return {**obs, PREV_ACTION_KEY: prev}
+            return {OBS_KEY: obs, **extra}
+        return {**obs, **extra}
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> GymResetReturn:
         obs, info = self.env.reset(seed=seed, options=options)
@@ -145,7 +158,15 @@ class PrevActionWrapper(gym.Wrapper):
 
     def step(self, action: Any) -> tuple[dict[str, Any], SupportsFloat, bool, bool, dict[str, Any]]:
         obs, reward, terminated, truncated, info = self.env.step(action)
-        return self._observation(obs, int(np.asarray(action).item())), reward, terminated, truncated, info
+        return self._observation(obs, int(np.asarray(action).item()), reward), reward, terminated, truncated, info
 
 
-__all__ = ["BinaryToImage", "check_flicker_prob", "FlickerObservation", "PrevActionWrapper", "PREV_ACTION_KEY", "OBS_KEY"]
+__all__ = [
+    "OBS_KEY",
+    "PREV_ACTION_KEY",
+    "PREV_REWARD_KEY",
+    "BinaryToImage",
+    "FlickerObservation",
+    "PrevActionWrapper",
+    "check_flicker_prob",
+]

@@ -270,3 +270,10 @@ def test_n_steps_training():
     assert model._n_updates > 0
     with pytest.raises(ValueError, match="n_steps"):
         ADRQN("MlpLstmPolicy", env, n_steps=0)
+
+
+def test_prev_reward_training():
+    env = make_vec_env("CartPole-v1", wrapper_class=lambda e: PrevActionWrapper(FlickerObservation(e, 0.5), prev_reward=True))
+    model = ADRQN("MlpLstmPolicy", env, policy_kwargs=SMALL, **FAST)
+    model.learn(200)
+    assert "prev_reward" in model.replay_buffer.observations and model._n_updates > 0

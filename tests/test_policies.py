@@ -155,3 +155,17 @@ def test_burn_in_steps_carry_no_gradient_and_keep_values():
     grad = obs["obs"].grad
     assert (grad[:, :3] == 0).all()  # the warm-up steps get no gradient
     assert (grad[:, 3:].abs().sum(dim=(0, 2)) > 0).all()
+
+
+def test_prev_reward_feeds_the_action_embedding():
+    space = spaces.Dict({**VEC.spaces, "prev_reward": spaces.Box(-np.inf, np.inf, (1,), dtype=np.float32)})
+    policy = make_policy("coupled", space=space)
+    assert policy.q_net.features_extractor.action_embedding[0].in_features == N_ACTIONS + 1
+    assert policy.q_net.features_extractor.obs_features_dim == 5  # the reward is not an observation feature
+    base = {"obs": np.zeros((1, 5), dtype=np.float32), "prev_action": np.array([1])}
+    q = []
+    for reward in (0.0, 1.0):
+        obs, _ = policy.obs_to_tensor({**base, "prev_reward": np.array([[reward]], dtype=np.float32)})
+        with th.no_grad():
+            q.append(policy.q_net(obs, policy.q_net.initial_state(1), th.zeros(1))[0])
+    assert not th.allclose(q[0], q[1])

@@ -150,3 +150,12 @@ def test_make_flicker_env_order_and_seed():
     np.testing.assert_array_equal(obs["prev_action"], [1, 0])  # ...actions never obscured
     drqn_env = make_flicker_env("CartPole-v1", n_envs=1, flicker_prob=0.5, prev_action=False)
     assert isinstance(drqn_env.observation_space, spaces.Box)
+
+
+def test_prev_reward_option():
+    env = PrevActionWrapper(gym.make("CartPole-v1"), prev_reward=True)
+    assert env.observation_space["prev_reward"].shape == (1,)
+    obs, _ = env.reset(seed=0)
+    assert obs["prev_reward"][0] == 0.0 and env.observation_space.contains(obs)
+    obs, reward, *_ = env.step(1)
+    assert obs["prev_reward"][0] == reward == 1.0 and obs["prev_action"] == 1

@@ -8,7 +8,7 @@ from stable_baselines3.common.preprocessing import is_image_space
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from torch import nn
 
-from sb3_adrqn.wrappers import OBS_KEY, PREV_ACTION_KEY
+from sb3_adrqn.wrappers import OBS_KEY, PREV_ACTION_KEY, PREV_REWARD_KEY
 
 #: The convolutions of the ADRQN/DRQN/Nature-DQN network: (out_channels, kernel_size, stride).
 PAPER_CONV_LAYERS: tuple[tuple[int, int, int], ...] = ((32, 8, 4), (64, 4, 2), (64, 3, 1))
@@ -67,13 +67,14 @@ def split_observation_space(observation_space: spaces.Space) -> tuple[spaces.Spa
 
     ``Dict({"obs": X, "prev_action": Discrete(n)})`` (what :class:`~sb3_adrqn.wrappers.PrevActionWrapper` makes)
     gives ``(X, Discrete(n))``; a Dict with other keys gives ``(Dict(other keys), Discrete(n))``; a space without the
-    ``"prev_action"`` key gives ``(space, None)``.
+    ``"prev_action"`` key gives ``(space, None)``. An optional ``"prev_reward"`` key (``PrevActionWrapper(...,
+    prev_reward=True)``) belongs to the action side and is left out of the observation part.
     """
     if isinstance(observation_space, spaces.Dict) and PREV_ACTION_KEY in observation_space.spaces:
         prev_space = observation_space.spaces[PREV_ACTION_KEY]
         if not isinstance(prev_space, spaces.Discrete):
             raise ValueError(f"'{PREV_ACTION_KEY}' must be a Discrete space, got {prev_space}")
-        rest = {k: v for k, v in observation_space.spaces.items() if k != PREV_ACTION_KEY}
+        rest = {k: v for k, v in observation_space.spaces.items() if k not in (PREV_ACTION_KEY, PREV_REWARD_KEY)}
         if not rest:
             raise ValueError(f"The observation space {observation_space} has no observation besides the previous action")
         if list(rest) == [OBS_KEY]:
@@ -86,6 +87,8 @@ class ActionObservationExtractor(BaseFeaturesExtractor):
     """
     Encode an ``(a_{t-1}, o_t)`` pair: observation features from ``obs_extractor_class``, concatenated with the
     one-hot previous action embedded by a dense layer (512 units in the paper, to balance the 3136 conv features).
+    When the observation also has a ``"prev_reward"`` key, the previous reward joins the one-hot action at the input
+    of that dense layer (RLlib's ``lstm_use_prev_reward``).
 
     The output is ``[obs_features | action_features]``; ``obs_features_dim`` and ``action_features_dim`` give the
     split, which the decoupled (DDRQN) variant uses to route the two parts to separate LSTMs.
@@ -124,8 +127,10 @@ class ActionObservationExtractor(BaseFeaturesExtractor):
         self._obs_keys = list(obs_space.spaces) if isinstance(obs_space, spaces.Dict) else None
         self._has_prev_action = prev_space is not None
         self._nested = self._has_prev_action and self._obs_keys is None
+        self._has_prev_reward = isinstance(observation_space, spaces.Dict) and PREV_REWARD_KEY in observation_space.spaces
+        embedding_in = (int(prev_space.n) if prev_space is not None else 0) + int(self._has_prev_reward)
         self.action_embedding = (
-            nn.Sequential(nn.Linear(int(prev_space.n), action_embedding_dim), activation_fn())
+            nn.Sequential(nn.Linear(embedding_in, action_embedding_dim), activation_fn())
             if use_prev_action and prev_space is not None
             else None
         )
@@ -141,5 +146,9 @@ class ActionObservationExtractor(BaseFeaturesExtractor):
         if self.action_embedding is None:
             return obs_features
         prev_action = observations[PREV_ACTION_KEY]  # type: ignore[index]  # one-hot from SB3's preprocess_obs
-        action_features = self.action_embedding(prev_action.reshape(prev_action.shape[0], -1))
+        action_input = prev_action.reshape(prev_action.shape[0], -1)
+        if self._has_prev_reward:
+            prev_reward = observations[PREV_REWARD_KEY]  # type: ignore[index]
+            action_input = th.cat([action_input, prev_reward.reshape(prev_reward.shape[0], -1).float()], dim=1)
+        action_features = self.action_embedding(action_input)
         return th.cat([obs_features, action_features], dim=1)
