@@ -1,21 +1,44 @@
 """Gymnasium ids for the POMDPs, registered when ``sb3_adrqn`` is imported, so that users and the RL Zoo can
 ``gym.make`` them: ``FlickerCartPole-v1`` (CartPole-v1 with each observation blanked with probability
-``flicker_prob``, 0.5 by default), ``FlickerAcrobot-v1``, and MinAtar's ids when ``minatar`` is installed (pixel
-POMDPs small enough for a CPU; add ``BinaryToImage`` for the CNN policies). The previous action is the agent's
+``flicker_prob``, 0.5 by default), ``FlickerAcrobot-v1``, ``CartPoleNoVel-v1`` (velocities masked, as in the RL Zoo)
+and, when ``minatar`` is installed, MinAtar's ids and ``FlickerMinAtar/<Game>-v1`` (uint8 frames with flicker:
+pixel POMDPs small enough for a CPU). The previous action is the agent's
 input, not part of the POMDP: add it with ``PrevActionWrapper`` (the Zoo YAMLs do it through ``env_wrapper``)."""
 
 from typing import Any
 
 import gymnasium as gym
+import numpy as np
 
-from sb3_adrqn.wrappers import FlickerObservation
+from sb3_adrqn.wrappers import BinaryToImage, FlickerObservation
 
 FLICKER_IDS = {"FlickerCartPole-v1": "CartPole-v1", "FlickerAcrobot-v1": "Acrobot-v1"}
+MINATAR_GAMES = ("Asterix", "Breakout", "Freeway", "Seaquest", "SpaceInvaders")
+#: CartPole's velocity entries (cart velocity, pole angular velocity), masked by ``CartPoleNoVel-v1``.
+CARTPOLE_VELOCITY_INDICES = (1, 3)
 
 
 def make_flicker(base_id: str, flicker_prob: float = 0.5, **kwargs: Any) -> gym.Env:
     """``gym.make(base_id, **kwargs)`` inside :class:`~sb3_adrqn.wrappers.FlickerObservation`."""
     return FlickerObservation(gym.make(base_id, **kwargs), flicker_prob=flicker_prob)
+
+
+def make_cartpole_no_velocity(**kwargs: Any) -> gym.Env:
+    """CartPole-v1 with the velocity entries zeroed (the RL Zoo's ``CartPoleNoVel-v1`` semantics)."""
+    env = gym.make("CartPole-v1", **kwargs)
+    try:  # the Zoo's own wrapper when it is installed
+        from rl_zoo3.wrappers import MaskVelocityWrapper
+
+        return MaskVelocityWrapper(env)
+    except ImportError:
+        mask = np.ones(env.observation_space.shape, dtype=np.float32)
+        mask[list(CARTPOLE_VELOCITY_INDICES)] = 0.0
+        return gym.wrappers.TransformObservation(env, lambda obs: obs * mask, env.observation_space)
+
+
+def make_flicker_minatar(game: str, flicker_prob: float = 0.5, **kwargs: Any) -> gym.Env:
+    """MinAtar ``game`` (minimal action set) as a uint8 image, each frame blanked with probability ``flicker_prob``."""
+    return FlickerObservation(BinaryToImage(gym.make(f"MinAtar/{game}-v1", **kwargs)), flicker_prob=flicker_prob)
 
 
 def register_envs() -> None:
@@ -24,9 +47,15 @@ def register_envs() -> None:
     for env_id, base_id in FLICKER_IDS.items():
         if env_id not in gym.registry:
             gym.register(env_id, entry_point=make_flicker, kwargs=dict(base_id=base_id, flicker_prob=0.5))
+    if "CartPoleNoVel-v1" not in gym.registry:  # rl_zoo3 registers the same semantics under the same id
+        gym.register("CartPoleNoVel-v1", entry_point=make_cartpole_no_velocity, max_episode_steps=None)
     if "MinAtar/Breakout-v1" not in gym.registry:
         try:
             from minatar.gym import register_envs as register_minatar
         except ImportError:
             return
         register_minatar()
+    for game in MINATAR_GAMES:
+        if f"FlickerMinAtar/{game}-v1" not in gym.registry:
+            gym.register(f"FlickerMinAtar/{game}-v1", entry_point=make_flicker_minatar,
+                         kwargs=dict(game=game, flicker_prob=0.5))

@@ -159,3 +159,20 @@ def test_prev_reward_option():
     assert obs["prev_reward"][0] == 0.0 and env.observation_space.contains(obs)
     obs, reward, *_ = env.step(1)
     assert obs["prev_reward"][0] == reward == 1.0 and obs["prev_action"] == 1
+
+
+def test_registered_pomdp_ids():
+    import sb3_adrqn  # noqa: F401  (registers the ids)
+
+    env = gym.make("FlickerCartPole-v1", flicker_prob=1.0)
+    obs, info = env.reset(seed=0)
+    assert info["obscured"] and not obs.any()
+    novel = gym.make("CartPoleNoVel-v1")
+    obs, _ = novel.reset(seed=0)
+    for _ in range(3):
+        assert obs[1] == 0 and obs[3] == 0 and obs[0] != 0  # velocities masked, positions kept
+        obs, *_ = novel.step(1)
+    pytest.importorskip("minatar")
+    minatar = gym.make("FlickerMinAtar/Breakout-v1", flicker_prob=0.0)
+    frame, _ = minatar.reset(seed=0)
+    assert frame.dtype == np.uint8 and set(np.unique(frame)) <= {0, 255} and frame.any()
