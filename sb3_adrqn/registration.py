@@ -5,6 +5,7 @@ and, when ``minatar`` is installed, MinAtar's ids and ``FlickerMinAtar/<Game>-v1
 pixel POMDPs small enough for a CPU). The previous action is the agent's
 input, not part of the POMDP: add it with ``PrevActionWrapper`` (the Zoo YAMLs do it through ``env_wrapper``)."""
 
+import importlib.util
 from typing import Any
 
 import gymnasium as gym
@@ -49,12 +50,16 @@ def register_envs() -> None:
             gym.register(env_id, entry_point=make_flicker, kwargs=dict(base_id=base_id, flicker_prob=0.5))
     if "CartPoleNoVel-v1" not in gym.registry:  # rl_zoo3 registers the same semantics under the same id
         gym.register("CartPoleNoVel-v1", entry_point=make_cartpole_no_velocity, max_episode_steps=None)
-    if "MinAtar/Breakout-v1" not in gym.registry:
-        try:
-            from minatar.gym import register_envs as register_minatar
-        except ImportError:
-            return
-        register_minatar()
+    if importlib.util.find_spec("minatar") is None:
+        return
+    for game in MINATAR_GAMES:
+        # The ids minatar.gym.register_envs() would register, without importing minatar (and its plotting stack)
+        # at every ``import sb3_adrqn``: the entry point is only imported by gym.make.
+        minatar_name = "space_invaders" if game == "SpaceInvaders" else game.lower()
+        for version, minimal in (("v0", False), ("v1", True)):
+            if f"MinAtar/{game}-{version}" not in gym.registry:
+                gym.register(f"MinAtar/{game}-{version}", entry_point="minatar.gym:BaseEnv",
+                             kwargs=dict(game=minatar_name, use_minimal_action_set=minimal))
     for game in MINATAR_GAMES:
         if f"FlickerMinAtar/{game}-v1" not in gym.registry:
             gym.register(f"FlickerMinAtar/{game}-v1", entry_point=make_flicker_minatar,
