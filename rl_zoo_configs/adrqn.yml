@@ -90,3 +90,27 @@ MinAtar/Breakout-v1:
   exploration_final_eps: 0.02
   sequence_length: 10
   policy_kwargs: "dict(features_extractor_kwargs=dict(conv_layers=[(16, 3, 1)]), lstm_hidden_size=128, action_embedding_dim=32)"
+
+# The R2D2-style options (all off by default) on flickering Acrobot: double Q, 3-step returns inside each window,
+# 4 burn-in steps before the 10 trained ones, a dueling head, and the previous reward beside the previous action.
+FlickerAcrobot-v1:
+  env_wrapper:
+    - sb3_adrqn.wrappers.PrevActionWrapper:
+        prev_reward: True
+  n_timesteps: !!float 1e5
+  policy: 'MlpLstmPolicy'
+  learning_rate: !!float 1e-3
+  buffer_size: 50000
+  learning_starts: 1000
+  batch_size: 32
+  gamma: 0.99
+  train_freq: 4
+  gradient_steps: 1
+  target_update_interval: 500
+  exploration_fraction: 0.2
+  exploration_final_eps: 0.02
+  sequence_length: 10
+  burn_in: 4
+  n_steps: 3
+  double_q: True
+  policy_kwargs: "dict(lstm_hidden_size=64, action_embedding_dim=16, dueling=True)"

@@ -15,7 +15,7 @@ ENTRIES = [
     (algo, env_id)
     for algo in ("adrqn", "drqn", "ddrqn")
     for env_id in ("CartPoleNoVel-v1", "FlickerCartPole-v1", "MinAtar/Breakout-v1", "PongNoFrameskip-v4")
-]
+] + [("adrqn", "FlickerAcrobot-v1")]
 
 
 def test_yaml_conventions():
@@ -46,7 +46,7 @@ def test_train_then_enjoy(tmp_path, algo, env_id, capsys):
     capsys.readouterr()
     assert main(["enjoy", "--algo", algo, "--env", env_id, "-f", str(tmp_path), "--no-render", "-n", "150",
                  "--exp-id", "1", "--deterministic"]) == 0
-    if "Pong" not in env_id:  # 150 steps end several CartPole / Breakout episodes (a Pong game is longer)
+    if "Pong" not in env_id and "Acrobot" not in env_id:  # 150 steps end several CartPole / Breakout episodes
         assert "Episode Reward" in capsys.readouterr().out
 
 
