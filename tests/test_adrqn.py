@@ -264,8 +264,12 @@ def test_n_step_targets_by_hand():
 
 
 def test_n_steps_training():
+    import warnings
+
     env = make_flicker_env("CartPole-v1", seed=0)
-    model = ADRQN("MlpLstmPolicy", env, policy_kwargs=SMALL, n_steps=3, **FAST)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # SB3's "n_steps is ignored with a custom buffer" does not apply here
+        model = ADRQN("MlpLstmPolicy", env, policy_kwargs=SMALL, n_steps=3, **FAST)
     model.learn(200)
     assert model._n_updates > 0
     with pytest.raises(ValueError, match="n_steps"):

@@ -227,7 +227,13 @@ class ADRQN(DQN):
                 f"replay_buffer_kwargs['sequence_length']={given} contradicts burn_in + sequence_length={window}"
             )
         self.replay_buffer_kwargs = {**self.replay_buffer_kwargs, "sequence_length": window}
-        super()._setup_model()
+        # SB3's OffPolicyAlgorithm knows ``n_steps`` too (for its NStepReplayBuffer) and would warn that it is ignored
+        # with our buffer: our n-step returns are computed inside the windows, in train().
+        n_steps, self.n_steps = self.n_steps, 1
+        try:
+            super()._setup_model()
+        finally:
+            self.n_steps = n_steps
 
     # -- acting --------------------------------------------------------------------------------------------------
     def predict(  # type: ignore[override]
