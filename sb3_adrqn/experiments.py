@@ -296,7 +296,8 @@ def _plot_generalize(rows: list[dict[str, Any]], path: Path, title: str) -> None
 
 
 def _learning_curve(run_dir: Path) -> tuple[np.ndarray, np.ndarray]:
-    """(timesteps, scores) of a run: its periodic evaluations if any, else its Monitor episode returns."""
+    """(timesteps, scores) of a run: its periodic evaluations if any (each already a mean over episodes), else its
+    Monitor training-episode returns smoothed over 10 episodes."""
     evaluations = run_dir / "evaluations.npz"
     if evaluations.exists():
         data = np.load(evaluations)
@@ -306,13 +307,14 @@ def _learning_curve(run_dir: Path) -> tuple[np.ndarray, np.ndarray]:
 
     frame = load_results(str(run_dir / "monitor"))
     x, y = ts2xy(frame, "timesteps")
-    return x, y
+    return x, _smooth(y)
 
 
 def compare(run_dirs: list[str | Path], output: str | Path = "compare", points: int = 50) -> str:
     """
     Paper Figures 2–3 and Tables 2–3: learning curves of several runs (grouped by env and variant, mean and
-    min–max spread over seeds) in ``compare.png``, and a markdown table of the final test scores (mean ± std over
+    min–max spread over seeds; periodic evaluations when the runs have them, else smoothed training returns) in
+    ``compare.png``, and a markdown table of the final test scores (mean ± std over
     seeds) in ``compare.md``.
 
     :return: The markdown table.
@@ -337,7 +339,7 @@ def compare(run_dirs: list[str | Path], output: str | Path = "compare", points: 
             curves = [_learning_curve(run) for run in runs]
             end = min(x[-1] for x, _ in curves if len(x))
             grid = np.linspace(0, end, points)
-            ys = np.array([np.interp(grid, x, _smooth(y)) for x, y in curves if len(x)])
+            ys = np.array([np.interp(grid, x, y) for x, y in curves if len(x)])
             ax.plot(grid, ys.mean(axis=0), label=f"{algo.upper()} ({len(runs)} seeds)")
             ax.fill_between(grid, ys.min(axis=0), ys.max(axis=0), alpha=0.2)
         ax.set_title(f"{env}, flicker {flicker:g}", fontsize=9)
