@@ -281,3 +281,34 @@ def test_prev_reward_training():
     model = ADRQN("MlpLstmPolicy", env, policy_kwargs=SMALL, **FAST)
     model.learn(200)
     assert "prev_reward" in model.replay_buffer.observations and model._n_updates > 0
+
+
+def test_stored_state_is_the_acting_state():
+    env = make_flicker_env("CartPole-v1", n_envs=2, flicker_prob=0.5, seed=0)
+    model = ADRQN("MlpLstmPolicy", env, policy_kwargs=SMALL, stored_state=True, learning_starts=10_000, seed=0)
+    model.learn(120)  # warm-up only: the weights do not change, so acting can be replayed exactly
+    buffer = model.replay_buffer
+    assert buffer.hidden_states.shape == (buffer.buffer_size, 2, 1, 16)
+    n = buffer.size()
+    for env_idx in range(2):
+        for t in range(n - 1):
+            obs = {k: v[t, env_idx][None] for k, v in buffer.observations.items()}
+            state = (buffer.hidden_states[t, env_idx][:, None], buffer.cell_states[t, env_idx][:, None])
+            _, after = model.policy.predict(obs, state=state, episode_start=np.array([False]))
+            expected_next = (np.zeros_like(after[0]), np.zeros_like(after[1])) if buffer.dones[t, env_idx] else after
+            np.testing.assert_allclose(buffer.hidden_states[t + 1, env_idx][:, None], expected_next[0], atol=1e-6)
+            np.testing.assert_allclose(buffer.cell_states[t + 1, env_idx][:, None], expected_next[1], atol=1e-6)
+    np.random.seed(0)
+    data = buffer.sample(16)
+    assert data.lstm_states[0].shape == (1, 16, 16)
+
+
+def test_stored_state_training_with_burn_in():
+    env = make_flicker_env("CartPole-v1", seed=0)
+    model = ADRQN("MlpLstmPolicy", env, policy_kwargs=dict(SMALL, action_input="decoupled"), stored_state=True,
+                  burn_in=2, sequence_length=5, **FAST)
+    model.learn(200)
+    assert model._n_updates > 0
+    plain = ADRQN("MlpLstmPolicy", env, policy_kwargs=SMALL, **FAST)
+    plain.learn(60)
+    assert plain.replay_buffer.sample(4).lstm_states is None

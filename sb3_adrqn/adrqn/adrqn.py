@@ -100,6 +100,9 @@ class ADRQN(DQN):
     :param n_steps: n-step returns computed inside each window: ``Σ_k γ^k r_{t+k}`` over up to ``n_steps`` real steps
         of the window (fewer at its end), then ``γ^m`` times the target value unless the episode terminated. 1
         (default) is the paper's one-step target.
+    :param stored_state: R2D2's stored state: keep the acting-time LSTM state of every step in the buffer and start
+        each training window from it instead of zeros (best combined with ``burn_in``). Off by default (the paper's
+        zero state); costs ``2 × n_layers × hidden`` floats per transition.
     :param double_q: Double Q-learning (van Hasselt et al. 2016): the online net chooses the next action and the target
         net values it. Off by default (the paper uses the max of the target net).
     :param stats_window_size: Window size for the rollout logging, specifying the number of episodes to average
@@ -147,6 +150,7 @@ class ADRQN(DQN):
         double_q: bool = False,
         burn_in: int = 0,
         n_steps: int = 1,
+        stored_state: bool = False,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
         policy_kwargs: dict[str, Any] | None = None,
@@ -207,6 +211,8 @@ class ADRQN(DQN):
         self.double_q = double_q
         self.burn_in = int(burn_in)
         self.n_steps = int(n_steps)
+        self.stored_state = bool(stored_state)
+        self._acting_state_in: RNNStates | None = None
         self._last_lstm_states: RNNStates | None = None
         self._warned_small_buffer = False
         if _init_setup_model:
@@ -226,7 +232,11 @@ class ADRQN(DQN):
             raise ValueError(
                 f"replay_buffer_kwargs['sequence_length']={given} contradicts burn_in + sequence_length={window}"
             )
-        self.replay_buffer_kwargs = {**self.replay_buffer_kwargs, "sequence_length": window}
+        if self.replay_buffer_kwargs.get("store_lstm_states", self.stored_state) != self.stored_state:
+            raise ValueError("replay_buffer_kwargs['store_lstm_states'] contradicts stored_state")
+        self.replay_buffer_kwargs = {
+            **self.replay_buffer_kwargs, "sequence_length": window, "store_lstm_states": self.stored_state
+        }
         # SB3's OffPolicyAlgorithm knows ``n_steps`` too (for its NStepReplayBuffer) and would warn that it is ignored
         # with our buffer: our n-step returns are computed inside the windows, in train().
         n_steps, self.n_steps = self.n_steps, 1
@@ -265,6 +275,9 @@ class ADRQN(DQN):
         self, learning_starts: int, action_noise: Any = None, n_envs: int = 1
     ) -> tuple[np.ndarray, np.ndarray]:
         # The state advances on every step, warm-up steps included, so that it matches the stored history.
+        if self.stored_state and self._last_lstm_states is not None:
+            keep = (1.0 - np.asarray(self._last_episode_starts, dtype=np.float32))[None, :, None]
+            self._acting_state_in = (self._last_lstm_states[0] * keep, self._last_lstm_states[1] * keep)
         actions, self._last_lstm_states = self.predict(
             self._last_obs,  # type: ignore[arg-type]
             state=self._last_lstm_states,
@@ -284,6 +297,8 @@ class ADRQN(DQN):
         dones: np.ndarray,
         infos: list[dict[str, Any]],
     ) -> None:
+        if self.stored_state and self._acting_state_in is not None:
+            self.replay_buffer.set_acting_states(self._acting_state_in)
         super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
         # The next action is chosen from a fresh state in the envs that just auto-reset.
         self._last_episode_starts = np.asarray(dones, dtype=bool)
@@ -344,6 +359,7 @@ class ADRQN(DQN):
                 ("action_space", self.action_space, loaded.action_space),
                 ("n_envs", self.n_envs, loaded.n_envs),
                 ("sequence_length", self.burn_in + self.sequence_length, loaded.sequence_length),
+                ("store_lstm_states", self.stored_state, getattr(loaded, "store_lstm_states", False)),
             ):
                 if mine != theirs:
                     problems.append(f"{name} is {theirs} in the file but {mine} in this model")
@@ -369,18 +385,19 @@ class ADRQN(DQN):
             # Steps burn_in .. burn_in + L - 1 are trained; the burn-in steps only warm up the state.
             actions, rewards, dones, mask = (x[:, burn_in:] for x in (data.actions, data.rewards, data.dones, data.mask))
             n_valid = mask.sum().clamp(min=1.0)
+            start_state = data.lstm_states if self.stored_state else None  # None: the paper's zero state
             if self.double_q:
                 # One online pass over all L + 1 observations serves both the current Q-values (steps 0..L-1, with
                 # gradient) and the choice of the next actions (steps 1..L, detached).
-                online_q = self.q_net.q_values_sequence(data.observations, burn_in=burn_in)
+                online_q = self.q_net.q_values_sequence(data.observations, start_state, burn_in=burn_in)
                 current_q, next_actions = online_q[:, :length], online_q[:, 1:].detach().argmax(dim=2, keepdim=True)
             else:
                 # The online net needs only the first L observations (the LSTM is causal).
                 current_obs = slice_time(data.observations, 0, burn_in + length)
-                current_q = self.q_net.q_values_sequence(current_obs, burn_in=burn_in)
+                current_q = self.q_net.q_values_sequence(current_obs, start_state, burn_in=burn_in)
             with th.no_grad():
                 # Q(h_t, a_t, o_{t+1}, ·; θ⁻) for t = 0..L-1: the target net over all L + 1 observations.
-                target_all = self.q_net_target.q_values_sequence(data.observations, burn_in=burn_in)[:, 1:]
+                target_all = self.q_net_target.q_values_sequence(data.observations, start_state, burn_in=burn_in)[:, 1:]
                 if self.double_q:
                     next_q = th.gather(target_all, dim=2, index=next_actions).squeeze(-1)
                 else:
@@ -427,7 +444,7 @@ class ADRQN(DQN):
         )
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "_last_lstm_states", "_warned_small_buffer"]
+        return [*super()._excluded_save_params(), "_last_lstm_states", "_acting_state_in", "_warned_small_buffer"]
 
 
 def n_step_targets(

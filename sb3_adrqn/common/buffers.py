@@ -72,6 +72,8 @@ class RecurrentSequenceReplayBuffer(ReplayBuffer):
     :param optimize_memory_usage: Accepted for SB3 compatibility; observations are always stored once.
     :param handle_timeout_termination: Bootstrap through time-limit truncations (SB3's semantics).
     :param sequence_length: Length ``L`` of the sampled windows.
+    :param store_lstm_states: Also store the acting-time LSTM state of every step (R2D2's "stored state"), given
+        before each ``add`` with :meth:`set_acting_states`, and return it for each window's start.
     """
 
     observations: ObsArray  # type: ignore[assignment]
@@ -86,6 +88,7 @@ class RecurrentSequenceReplayBuffer(ReplayBuffer):
         optimize_memory_usage: bool = False,
         handle_timeout_termination: bool = True,
         sequence_length: int = 10,
+        store_lstm_states: bool = False,
     ) -> None:
         # ReplayBuffer.__init__ would allocate a second copy of the observations (next_observations) and does
         # not support Dict spaces: set up the common fields from BaseBuffer and allocate our own storage.
@@ -125,6 +128,11 @@ class RecurrentSequenceReplayBuffer(ReplayBuffer):
             lambda _, key: np.zeros((0, *self._space(key).shape), self._space(key).dtype), self._keys()
         )
         self._free_slots: list[int] = []
+        self.store_lstm_states = store_lstm_states
+        # Allocated at the first add, when the state shape is known: (size, n_envs, n_layers, hidden) each.
+        self.hidden_states: np.ndarray | None = None
+        self.cell_states: np.ndarray | None = None
+        self._acting_states: tuple[np.ndarray, np.ndarray] | None = None
 
         if psutil is not None:
             per_step = sum(a.nbytes for a in self._obs_arrays(self.observations)) + 5 * self.rewards.nbytes
@@ -174,6 +182,13 @@ class RecurrentSequenceReplayBuffer(ReplayBuffer):
                 raise ValueError(f"Non-finite {name} (NaN or inf) reached the replay buffer: {arr}")
 
     # -- writing -------------------------------------------------------------------------------------------------
+    def set_acting_states(self, states: tuple[np.ndarray, np.ndarray]) -> None:
+        """
+        Give the LSTM state ``(h, c)``, each ``(n_layers, n_envs, hidden)``, with which the agent acted on the
+        observations of the next :meth:`add` (after the reset at episode starts). Needed with ``store_lstm_states``.
+        """
+        self._acting_states = (np.asarray(states[0], dtype=np.float32), np.asarray(states[1], dtype=np.float32))
+
     def add(  # type: ignore[override]
         self,
         obs: ObsArray,
@@ -193,8 +208,11 @@ class RecurrentSequenceReplayBuffer(ReplayBuffer):
         self._check_finite("next observation", next_obs)
         self._check_finite("reward", reward)
         done = np.asarray(done, dtype=bool).reshape(self.n_envs)
+        if self.store_lstm_states and self._acting_states is None:
+            raise ValueError("store_lstm_states=True: call set_acting_states(...) before each add()")
         with _deferred_sigint():
             self._write(obs, next_obs, np.asarray(action).reshape(self.n_envs), reward, done, infos)
+            self._acting_states = None
 
     def _write(
         self,
@@ -233,6 +251,15 @@ class RecurrentSequenceReplayBuffer(ReplayBuffer):
                 arr[slots] = _get(next_obs, key)[ended]
 
             _map(store, self.terminal_observations)
+
+        if self.store_lstm_states:
+            assert self._acting_states is not None
+            h, c = (np.swapaxes(s, 0, 1) for s in self._acting_states)  # (n_envs, n_layers, hidden)
+            if self.hidden_states is None:
+                self.hidden_states = np.zeros((self.buffer_size, *h.shape), dtype=np.float32)
+                self.cell_states = np.zeros((self.buffer_size, *c.shape), dtype=np.float32)
+            self.hidden_states[pos] = h
+            self.cell_states[pos] = c  # type: ignore[index]
 
         self.pos = nxt
         if self.pos == 0:
@@ -320,12 +347,20 @@ class RecurrentSequenceReplayBuffer(ReplayBuffer):
         if self.handle_timeout_termination:
             dones = dones * (1.0 - self.timeouts[time_idx, env_col])
         dones = np.where(mask, dones, 0.0)
+        lstm_states = None
+        if self.store_lstm_states and self.hidden_states is not None:
+            # (B, n_layers, hidden) -> (n_layers, B, hidden), the layout nn.LSTM takes
+            lstm_states = tuple(
+                self.to_torch(np.ascontiguousarray(np.swapaxes(arr[starts, env_indices], 0, 1)))
+                for arr in (self.hidden_states, self.cell_states)
+            )
         return RecurrentSequenceReplayBufferSamples(
             observations=_map(lambda arr, _: self.to_torch(arr, copy=False), observations),
             actions=self.to_torch(actions, copy=False).long(),
             rewards=self.to_torch(rewards.astype(np.float32), copy=False),
             dones=self.to_torch(dones.astype(np.float32), copy=False),
             mask=self.to_torch(mask.astype(np.float32), copy=False),
+            lstm_states=lstm_states,  # type: ignore[arg-type]
         )
 
 

@@ -25,6 +25,8 @@ class RecurrentSequenceReplayBufferSamples(NamedTuple):
     :param rewards: Rewards ``r_t``, ``[B, L]``.
     :param dones: 1 where step ``t`` is terminal (not bootstrapped; time-limit truncations are 0), ``[B, L]``.
     :param mask: 1 for real steps of the window, 0 for padding after the episode end or the write head, ``[B, L]``.
+    :param lstm_states: With ``store_lstm_states``: the acting-time ``(h, c)`` at each window's start (the state the
+        agent had before its first observation), each ``(n_layers, B, hidden)``; else ``None``.
     """
 
     observations: th.Tensor | TensorDict
@@ -32,3 +34,4 @@ class RecurrentSequenceReplayBufferSamples(NamedTuple):
     rewards: th.Tensor
     dones: th.Tensor
     mask: th.Tensor
+    lstm_states: tuple[th.Tensor, th.Tensor] | None = None
