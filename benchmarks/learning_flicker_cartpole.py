@@ -26,8 +26,8 @@ def run_one(job):
     from stable_baselines3 import DQN
     from stable_baselines3.common.evaluation import evaluate_policy
 
-    from sb3_adrqn.cli import train
     from sb3_adrqn.envs import make_flicker_env
+    from sb3_adrqn.experiments import train
 
     algo, seed, timesteps, flicker, episodes, out = job
     start = time.time()
@@ -83,7 +83,7 @@ def main():
         f"Machine: {platform.processor() or platform.machine()}, {mp.cpu_count()} cores, torch on CPU, "
         f"{args.workers} runs in parallel, one torch thread each. Date: {time.strftime('%Y-%m-%d')}.\n\n"
         f"Command:\n\n```bash\n{cmd}\n```\n\n{table}\n\n"
-        "ADRQN/DDRQN/DRQN use the `sb3-adrqn train` defaults (`sb3_adrqn.cli.VECTOR_DEFAULTS`); DQN uses the RL Zoo's "
+        "ADRQN/DDRQN/DRQN use the `sb3-adrqn train` defaults (`sb3_adrqn.experiments.VECTOR_DEFAULTS`); DQN uses the RL Zoo's "
         "CartPole-v1 hyperparameters on the flickering env without memory; RecurrentPPO uses a 64-unit LSTM.\n"
         f"<!-- /{SECTION} -->\n"
     )

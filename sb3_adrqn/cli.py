@@ -12,10 +12,6 @@ from pathlib import Path
 
 from sb3_adrqn import experiments
 
-#: Re-exported for callers of the first release.
-VECTOR_DEFAULTS = experiments.VECTOR_DEFAULTS
-train = experiments.train
-
 
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="sb3-adrqn", description="ADRQN / DRQN / DDRQN for Stable-Baselines3")

@@ -114,13 +114,13 @@ def make_flicker_atari_env(
     :param vec_env_kwargs: Further arguments of ``make_vec_env`` (``vec_env_cls``, ``monitor_dir``...).
     """
     register_atari()
-    flicker_prob = check_flicker_prob(flicker_prob)
+    pomdp = pomdp_wrapper(flicker_prob, prev_action)  # validates flicker_prob here, not in a worker
     make_kwargs = dict(full_action_space=full_action_space, repeat_action_probability=repeat_action_probability)
     make_kwargs.update(env_kwargs or {})
 
     def wrap(env: gym.Env) -> gym.Env:
         env = AtariWrapper(env, noop_max=noop_max, frame_skip=frame_skip, terminal_on_life_loss=terminal_on_life_loss,
                            clip_reward=clip_reward)
-        return pomdp_wrapper(flicker_prob, prev_action)(env)
+        return pomdp(env)
 
     return make_vec_env(env_id, n_envs=n_envs, seed=seed, env_kwargs=make_kwargs, wrapper_class=wrap, **vec_env_kwargs)

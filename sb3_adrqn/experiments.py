@@ -8,7 +8,6 @@ import time
 from pathlib import Path
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.callbacks import CheckpointCallback, EvalCallback
 from stable_baselines3.common.evaluation import evaluate_policy
@@ -20,7 +19,6 @@ from sb3_adrqn.registration import register_envs
 from sb3_adrqn.wrappers import BinaryToImage
 
 ALGOS: dict[str, type[ADRQN]] = {"adrqn": ADRQN, "drqn": DRQN, "ddrqn": DDRQN}
-NAMES = {"coupled": "adrqn", "decoupled": "ddrqn", "none": "drqn"}
 
 #: Defaults for vector observations (the embedded flickering-CartPole job), chosen on a 2-core CPU.
 VECTOR_DEFAULTS: dict[str, Any] = dict(
@@ -375,7 +373,3 @@ def _smooth(y: np.ndarray, window: int = 10) -> np.ndarray:
     head = np.cumsum(y[: window - 1]) / np.arange(1, window)
     return np.concatenate([head, np.convolve(y, kernel, mode="valid")])
 
-
-def registered_ids() -> list[str]:
-    register_envs()
-    return [k for k in gym.registry if k.startswith(("Flicker", "MinAtar/"))]

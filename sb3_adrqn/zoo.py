@@ -11,10 +11,8 @@ Every argument after the command is the Zoo's own (``rl_zoo3.train`` / ``rl_zoo3
 import sys
 from typing import Any
 
-from sb3_adrqn.adrqn import ADRQN, DDRQN, DRQN
+from sb3_adrqn.experiments import ALGOS
 from sb3_adrqn.registration import register_envs
-
-ZOO_ALGOS: dict[str, type[ADRQN]] = {"adrqn": ADRQN, "drqn": DRQN, "ddrqn": DDRQN}
 
 
 def sample_adrqn_params(trial: Any, n_actions: int, n_envs: int, additional_args: dict[str, Any]) -> dict[str, Any]:
@@ -56,8 +54,8 @@ def register_with_zoo() -> None:
     except ImportError as exc:  # pragma: no cover - depends on the install
         raise ImportError("The RL Zoo integration needs rl_zoo3: pip install 'sb3-adrqn[zoo]'") from exc
     register_envs()
-    utils.ALGOS.update(ZOO_ALGOS)
-    for name in ZOO_ALGOS:
+    utils.ALGOS.update(ALGOS)
+    for name in ALGOS:
         hyperparams_opt.HYPERPARAMS_SAMPLER[name] = sample_adrqn_params
 
 
