@@ -92,7 +92,8 @@ MinAtar/Breakout-v1:
   policy_kwargs: "dict(features_extractor_kwargs=dict(conv_layers=[(16, 3, 1)]), lstm_hidden_size=128, action_embedding_dim=32)"
 
 # The R2D2-style options (all off by default) on flickering Acrobot: double Q, 3-step returns inside each window,
-# 4 burn-in steps before the 10 trained ones, a dueling head, and the previous reward beside the previous action.
+# 4 burn-in steps before the 10 trained ones started from the stored acting-time state, prioritised windows
+# (R2D2's alpha 0.9, beta annealed from 0.6), a dueling head, and the previous reward beside the previous action.
 FlickerAcrobot-v1:
   env_wrapper:
     - sb3_adrqn.wrappers.PrevActionWrapper:
@@ -111,6 +112,10 @@ FlickerAcrobot-v1:
   exploration_final_eps: 0.02
   sequence_length: 10
   burn_in: 4
+  stored_state: True
   n_steps: 3
   double_q: True
+  prioritized: True
+  priority_alpha: 0.9
+  priority_beta: 0.6
   policy_kwargs: "dict(lstm_hidden_size=64, action_embedding_dim=16, dueling=True)"

@@ -28,6 +28,7 @@ def _parser() -> argparse.ArgumentParser:
     tr.add_argument("--eval-freq", type=int, default=0, help="evaluate every N steps (0: only at the end)")
     tr.add_argument("--checkpoint-freq", type=int, default=0, help="save model + replay buffer every N steps")
     tr.add_argument("--resume", action="store_true", help="continue from the newest checkpoint of the run folder")
+    tr.add_argument("--prev-reward", action="store_true", help="feed the previous reward beside the previous action")
     tr.add_argument("--output", default="runs", help="folder for the run folders (model, logs, results)")
     tr.add_argument("--device", default="auto")
     tr.add_argument("--hyperparams", type=json.loads, default={}, help='JSON overrides, e.g. \'{"learning_rate": 3e-4}\'')
@@ -67,7 +68,7 @@ def main(argv: list[str] | None = None) -> int:
             algo=args.algo, env=args.env, flicker=args.flicker, timesteps=args.timesteps, seed=args.seed,
             n_envs=args.n_envs, eval_episodes=args.eval_episodes, output=args.output, device=args.device,
             hyperparams=args.hyperparams, progress_bar=not args.no_progress_bar, verbose=args.verbose,
-            eval_freq=args.eval_freq, checkpoint_freq=args.checkpoint_freq, resume=args.resume,
+            eval_freq=args.eval_freq, checkpoint_freq=args.checkpoint_freq, resume=args.resume, prev_reward=args.prev_reward,
         )
         print(
             f"{results['algo'].upper()} on {results['env']} (flicker {results['flicker']:g}), "

@@ -21,7 +21,9 @@ def register_atari() -> None:
     gym.register_envs(ale_py)
 
 
-def pomdp_wrapper(flicker_prob: float = 0.5, prev_action: bool = True, noop_action: int = 0) -> Callable[[gym.Env], gym.Env]:
+def pomdp_wrapper(
+    flicker_prob: float = 0.5, prev_action: bool = True, noop_action: int = 0, prev_reward: bool = False
+) -> Callable[[gym.Env], gym.Env]:
     """
     A ``wrapper_class`` for :func:`~stable_baselines3.common.env_util.make_vec_env`: flicker inside,
     previous action outside (actions are never obscured).
@@ -29,14 +31,17 @@ def pomdp_wrapper(flicker_prob: float = 0.5, prev_action: bool = True, noop_acti
     :param flicker_prob: Probability of blanking each observation (0 disables the flicker wrapper).
     :param prev_action: Whether to add the previous action to the observation (needed by ADRQN and DDRQN).
     :param noop_action: The previous action reported at episode start.
+    :param prev_reward: Also add the previous reward (``PrevActionWrapper(prev_reward=True)``); needs ``prev_action``.
     """
     flicker_prob = check_flicker_prob(flicker_prob)  # fail here, not inside a worker process
+    if prev_reward and not prev_action:
+        raise ValueError("prev_reward=True needs prev_action=True (both come from PrevActionWrapper)")
 
     def wrap(env: gym.Env) -> gym.Env:
         if flicker_prob:
             env = FlickerObservation(env, flicker_prob)
         if prev_action:
-            env = PrevActionWrapper(env, noop_action=noop_action)
+            env = PrevActionWrapper(env, noop_action=noop_action, prev_reward=prev_reward)
         return env
 
     return wrap
@@ -49,6 +54,7 @@ def make_flicker_env(
     seed: int | None = None,
     prev_action: bool = True,
     env_kwargs: dict[str, Any] | None = None,
+    prev_reward: bool = False,
     **vec_env_kwargs: Any,
 ) -> VecEnv:
     """
@@ -61,6 +67,7 @@ def make_flicker_env(
     :param seed: Seed of the first env (the others get ``seed + rank``).
     :param prev_action: Add the previous action (``PrevActionWrapper``); DRQN does not need it.
     :param env_kwargs: Keyword arguments for ``gym.make``.
+    :param prev_reward: Also add the previous reward (needs ``prev_action``).
     :param vec_env_kwargs: Further arguments of ``make_vec_env`` (``vec_env_cls``, ``monitor_dir``...).
     """
     return make_vec_env(
@@ -68,7 +75,7 @@ def make_flicker_env(
         n_envs=n_envs,
         seed=seed,
         env_kwargs=env_kwargs,
-        wrapper_class=pomdp_wrapper(flicker_prob, prev_action),
+        wrapper_class=pomdp_wrapper(flicker_prob, prev_action, prev_reward=prev_reward),
         **vec_env_kwargs,
     )
 
@@ -86,6 +93,7 @@ def make_flicker_atari_env(
     frame_skip: int = 4,
     repeat_action_probability: float = 0.0,
     env_kwargs: dict[str, Any] | None = None,
+    prev_reward: bool = False,
     **vec_env_kwargs: Any,
 ) -> VecEnv:
     """
@@ -111,10 +119,11 @@ def make_flicker_atari_env(
     :param frame_skip: Frames per action.
     :param repeat_action_probability: ALE sticky actions.
     :param env_kwargs: Further keyword arguments for ``gym.make``.
+    :param prev_reward: Also add the previous (clipped, when ``clip_reward``) reward (needs ``prev_action``).
     :param vec_env_kwargs: Further arguments of ``make_vec_env`` (``vec_env_cls``, ``monitor_dir``...).
     """
     register_atari()
-    pomdp = pomdp_wrapper(flicker_prob, prev_action)  # validates flicker_prob here, not in a worker
+    pomdp = pomdp_wrapper(flicker_prob, prev_action, prev_reward=prev_reward)  # validates flicker_prob here, not in a worker
     make_kwargs = dict(full_action_space=full_action_space, repeat_action_probability=repeat_action_probability)
     make_kwargs.update(env_kwargs or {})
 

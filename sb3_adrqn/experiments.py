@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from gymnasium import spaces
 from stable_baselines3.common.callbacks import CheckpointCallback, EvalCallback
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.vec_env import VecEnv, VecTransposeImage
@@ -16,7 +17,7 @@ from stable_baselines3.common.vec_env import VecEnv, VecTransposeImage
 from sb3_adrqn.adrqn import ADRQN, DDRQN, DRQN
 from sb3_adrqn.envs import make_flicker_atari_env, make_flicker_env, pomdp_wrapper
 from sb3_adrqn.registration import register_envs
-from sb3_adrqn.wrappers import BinaryToImage
+from sb3_adrqn.wrappers import PREV_REWARD_KEY, BinaryToImage
 
 ALGOS: dict[str, type[ADRQN]] = {"adrqn": ADRQN, "drqn": DRQN, "ddrqn": DDRQN}
 
@@ -69,21 +70,27 @@ def env_kind(env_id: str) -> str:
 
 
 def make_env(env_id: str, n_envs: int = 1, flicker: float = 0.5, seed: int | None = None, prev_action: bool = True,
-             training: bool = True, **vec_env_kwargs: Any) -> VecEnv:
+             training: bool = True, prev_reward: bool = False, **vec_env_kwargs: Any) -> VecEnv:
     """The flickering POMDP for ``env_id``: Atari through the paper's pipeline (rewards clipped only when
-    ``training``), MinAtar through ``BinaryToImage``, anything else through the flicker wrapper alone."""
+    ``training``), MinAtar through ``BinaryToImage``, anything else through the flicker wrapper alone.
+    ``prev_reward`` adds the previous reward beside the previous action."""
     kind = env_kind(env_id)
     if kind == "atari":
         return make_flicker_atari_env(env_id, n_envs=n_envs, flicker_prob=flicker, seed=seed, prev_action=prev_action,
-                                      clip_reward=training, **vec_env_kwargs)
+                                      clip_reward=training, prev_reward=prev_reward, **vec_env_kwargs)
     if kind == "minatar":
         from stable_baselines3.common.env_util import make_vec_env
 
-        inner = pomdp_wrapper(flicker, prev_action)
+        inner = pomdp_wrapper(flicker, prev_action, prev_reward=prev_reward)
         return make_vec_env(env_id, n_envs=n_envs, seed=seed, wrapper_class=lambda e: inner(BinaryToImage(e)),
                             **vec_env_kwargs)
     return make_flicker_env(env_id, n_envs=n_envs, flicker_prob=flicker, seed=seed, prev_action=prev_action,
-                            **vec_env_kwargs)
+                            prev_reward=prev_reward, **vec_env_kwargs)
+
+
+def uses_prev_reward(model: ADRQN) -> bool:
+    """Whether ``model`` was trained with the previous reward in its observations."""
+    return isinstance(model.observation_space, spaces.Dict) and PREV_REWARD_KEY in model.observation_space.spaces
 
 
 def default_hyperparams(env_id: str) -> tuple[str, dict[str, Any]]:
@@ -130,6 +137,7 @@ def train(
     eval_freq: int = 0,
     checkpoint_freq: int = 0,
     resume: bool = False,
+    prev_reward: bool = False,
 ) -> dict[str, Any]:
     """
     Train (TensorBoard logs, Monitor CSVs, optional periodic evaluation and checkpoints with the replay buffer),
@@ -139,14 +147,17 @@ def train(
     :param checkpoint_freq: Save model and replay buffer every ``checkpoint_freq`` steps; 0 disables.
     :param resume: Continue from the newest checkpoint of the same run folder (model, replay buffer, step count,
         exploration schedule and target-update phase continue) until ``timesteps`` in all.
+    :param prev_reward: Feed the previous reward beside the previous action (RLlib's ``lstm_use_prev_reward``).
     :return: The results written to ``results.json``.
     """
     algo_class = ALGOS[algo]
     uses_action = algo_class.default_action_input != "none"
     run_dir = Path(output) / run_name(algo, env, flicker, seed)
     run_dir.mkdir(parents=True, exist_ok=True)
+    if prev_reward and not uses_action:
+        raise ValueError(f"prev_reward needs an action-using variant (adrqn or ddrqn), got {algo}")
     train_env = make_env(env, n_envs=n_envs, flicker=flicker, seed=seed, prev_action=uses_action,
-                         monitor_dir=str(run_dir / "monitor"))
+                         prev_reward=prev_reward, monitor_dir=str(run_dir / "monitor"))
     policy, kwargs = default_hyperparams(env)
     overrides = dict(hyperparams or {})
     kwargs["policy_kwargs"] = {**kwargs.get("policy_kwargs", {}), **overrides.pop("policy_kwargs", {})}
@@ -162,7 +173,8 @@ def train(
                            tensorboard_log=str(run_dir / "tb"), **kwargs)
     callbacks = []
     if eval_freq > 0:
-        eval_env = make_env(env, n_envs=1, flicker=flicker, seed=seed + 20_000, prev_action=uses_action, training=False)
+        eval_env = make_env(env, n_envs=1, flicker=flicker, seed=seed + 20_000, prev_action=uses_action, training=False,
+                            prev_reward=prev_reward)
         if isinstance(model.get_env(), VecTransposeImage):  # as SB3 did for the training env
             eval_env = VecTransposeImage(eval_env)
         callbacks.append(EvalCallback(eval_env, eval_freq=max(eval_freq // n_envs, 1), n_eval_episodes=eval_episodes,
@@ -212,7 +224,8 @@ def evaluate(
     if not 0.0 <= epsilon <= 1.0:
         raise ValueError(f"epsilon must be in [0, 1], got {epsilon}")
     uses_action = model.policy.action_input != "none"
-    venv = make_env(env, n_envs=1, flicker=flicker, seed=seed, prev_action=uses_action, training=False)
+    venv = make_env(env, n_envs=1, flicker=flicker, seed=seed, prev_action=uses_action, training=False,
+                    prev_reward=uses_prev_reward(model))
     np.random.seed(seed)
     saved_rate = model.exploration_rate
     model.exploration_rate = epsilon

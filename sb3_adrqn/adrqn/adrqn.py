@@ -12,6 +12,7 @@ from stable_baselines3.common.base_class import maybe_make_env
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.common.utils import LinearSchedule
 from stable_baselines3.dqn import DQN
 from torch.nn import functional as F
 
@@ -22,7 +23,7 @@ from sb3_adrqn.adrqn.policies import (
     RecurrentDQNPolicy,
     slice_time,
 )
-from sb3_adrqn.common.buffers import RecurrentSequenceReplayBuffer
+from sb3_adrqn.common.buffers import PrioritizedSequenceReplayBuffer, RecurrentSequenceReplayBuffer
 from sb3_adrqn.common.type_aliases import RNNStates
 
 SelfADRQN = TypeVar("SelfADRQN", bound="ADRQN")
@@ -105,6 +106,13 @@ class ADRQN(DQN):
         zero state); costs ``2 × n_layers × hidden`` floats per transition.
     :param double_q: Double Q-learning (van Hasselt et al. 2016): the online net chooses the next action and the target
         net values it. Off by default (the paper uses the max of the target net).
+    :param prioritized: Prioritised sequence replay (R2D2): windows are sampled in proportion to
+        ``priority^priority_alpha`` (a :class:`~sb3_adrqn.common.buffers.PrioritizedSequenceReplayBuffer`), the loss
+        is weighted by importance-sampling weights and each sampled window's priority becomes
+        ``η·max|δ| + (1−η)·mean|δ|`` of its TD errors after the update. Off by default (the paper samples uniformly).
+    :param priority_alpha: Priority exponent ``α`` of prioritised replay (0.6 as in PER; R2D2 uses 0.9).
+    :param priority_beta: Initial importance-sampling exponent ``β``, annealed linearly to 1 over training.
+    :param priority_eta: ``η`` of the window priority (0.9 as in R2D2).
     :param stats_window_size: Window size for the rollout logging, specifying the number of episodes to average
         the reported success rate, mean episode length, and mean reward over
     :param tensorboard_log: The log location for tensorboard (if None, no logging)
@@ -151,6 +159,10 @@ class ADRQN(DQN):
         burn_in: int = 0,
         n_steps: int = 1,
         stored_state: bool = False,
+        prioritized: bool = False,
+        priority_alpha: float = 0.6,
+        priority_beta: float = 0.4,
+        priority_eta: float = 0.9,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
         policy_kwargs: dict[str, Any] | None = None,
@@ -173,6 +185,11 @@ class ADRQN(DQN):
             raise ValueError(f"burn_in must be >= 0, got {burn_in}")
         if int(n_steps) < 1:
             raise ValueError(f"n_steps must be >= 1, got {n_steps}")
+        if not priority_alpha >= 0:
+            raise ValueError(f"priority_alpha must be >= 0, got {priority_alpha}")
+        for name, value in (("priority_beta", priority_beta), ("priority_eta", priority_eta)):
+            if not 0.0 <= value <= 1.0:
+                raise ValueError(f"{name} must be in [0, 1], got {value}")
         policy_kwargs = dict(policy_kwargs or {})
         action_input = policy_kwargs.setdefault("action_input", self.default_action_input)
         if type(self) is not ADRQN and action_input != self.default_action_input:
@@ -212,6 +229,10 @@ class ADRQN(DQN):
         self.burn_in = int(burn_in)
         self.n_steps = int(n_steps)
         self.stored_state = bool(stored_state)
+        self.prioritized = bool(prioritized)
+        self.priority_alpha = float(priority_alpha)
+        self.priority_beta = float(priority_beta)
+        self.priority_eta = float(priority_eta)
         self._acting_state_in: RNNStates | None = None
         self._last_lstm_states: RNNStates | None = None
         self._warned_small_buffer = False
@@ -220,12 +241,21 @@ class ADRQN(DQN):
 
     def _setup_model(self) -> None:
         if self.replay_buffer_class is None:
-            self.replay_buffer_class = RecurrentSequenceReplayBuffer
+            self.replay_buffer_class = PrioritizedSequenceReplayBuffer if self.prioritized else RecurrentSequenceReplayBuffer
         if not issubclass(self.replay_buffer_class, RecurrentSequenceReplayBuffer):
             raise ValueError(
                 f"{type(self).__name__} trains on sequences and needs a RecurrentSequenceReplayBuffer, "
                 f"got {self.replay_buffer_class.__name__}"
             )
+        if issubclass(self.replay_buffer_class, PrioritizedSequenceReplayBuffer) != self.prioritized:
+            raise ValueError(
+                f"replay_buffer_class={self.replay_buffer_class.__name__} contradicts prioritized={self.prioritized}: "
+                "prioritised replay needs a PrioritizedSequenceReplayBuffer and prioritized=True together"
+            )
+        if self.prioritized:
+            if self.replay_buffer_kwargs.get("alpha", self.priority_alpha) != self.priority_alpha:
+                raise ValueError("replay_buffer_kwargs['alpha'] contradicts priority_alpha")
+            self.replay_buffer_kwargs = {**self.replay_buffer_kwargs, "alpha": self.priority_alpha}
         window = self.burn_in + self.sequence_length  # the buffer samples burn-in and training steps together
         given = self.replay_buffer_kwargs.get("sequence_length", window)
         if given != window:
@@ -360,6 +390,7 @@ class ADRQN(DQN):
                 ("n_envs", self.n_envs, loaded.n_envs),
                 ("sequence_length", self.burn_in + self.sequence_length, loaded.sequence_length),
                 ("store_lstm_states", self.stored_state, getattr(loaded, "store_lstm_states", False)),
+                ("prioritized", self.prioritized, isinstance(loaded, PrioritizedSequenceReplayBuffer)),
             ):
                 if mine != theirs:
                     problems.append(f"{name} is {theirs} in the file but {mine} in this model")
@@ -380,8 +411,13 @@ class ADRQN(DQN):
         self._update_learning_rate(self.policy.optimizer)
         losses, q_means = [], []
         length, burn_in = self.sequence_length, self.burn_in
+        sample_kwargs = {}
+        if self.prioritized:  # β anneals linearly from priority_beta to 1 over training
+            beta = LinearSchedule(self.priority_beta, 1.0, 1.0)(self._current_progress_remaining)
+            sample_kwargs["beta"] = beta
+            self.logger.record("train/priority_beta", beta)
         for _ in range(gradient_steps):
-            data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
+            data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env, **sample_kwargs)
             # Steps burn_in .. burn_in + L - 1 are trained; the burn-in steps only warm up the state.
             actions, rewards, dones, mask = (x[:, burn_in:] for x in (data.actions, data.rewards, data.dones, data.mask))
             n_valid = mask.sum().clamp(min=1.0)
@@ -408,12 +444,21 @@ class ADRQN(DQN):
                 per_step = F.smooth_l1_loss(current_q, target_q, reduction="none")
             else:
                 per_step = F.mse_loss(current_q, target_q, reduction="none")
-            loss = (per_step * mask).sum() / n_valid
+            if self.prioritized:
+                assert data.weights is not None and data.indices is not None
+                loss = (per_step * mask * data.weights[:, None]).sum() / n_valid
+            else:
+                loss = (per_step * mask).sum() / n_valid
 
             self.policy.optimizer.zero_grad()
             loss.backward()
             th.nn.utils.clip_grad_norm_(self.policy.parameters(), self.max_grad_norm)
             self.policy.optimizer.step()
+            if self.prioritized:
+                # The next sample depends on these priorities: one host copy per update is inherent here.
+                td = (current_q.detach() - target_q).abs()
+                priorities = sequence_priorities(td, mask, self.priority_eta)
+                self.replay_buffer.update_priorities(data.indices, priorities.cpu().numpy())  # type: ignore[attr-defined]
             losses.append(loss.detach())
             q_means.append((current_q.detach() * mask).sum() / n_valid)
 
@@ -445,6 +490,20 @@ class ADRQN(DQN):
 
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "_last_lstm_states", "_acting_state_in", "_warned_small_buffer"]
+
+
+def sequence_priorities(td_errors: th.Tensor, mask: th.Tensor, eta: float) -> th.Tensor:
+    """
+    R2D2's window priority ``η·max_t |δ_t| + (1−η)·mean_t |δ_t|`` over the real steps of each window.
+
+    :param td_errors: Absolute TD errors ``[B, L]``.
+    :param mask: 1 on the real (trained) steps, ``[B, L]``.
+    :param eta: Weight of the max.
+    :return: Priorities ``[B]`` (0 for a window without real steps).
+    """
+    td_errors = td_errors.abs() * mask
+    mean = td_errors.sum(dim=1) / mask.sum(dim=1).clamp(min=1.0)
+    return eta * td_errors.max(dim=1).values + (1.0 - eta) * mean
 
 
 def n_step_targets(

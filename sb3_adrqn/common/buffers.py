@@ -13,6 +13,7 @@ from gymnasium import spaces
 from stable_baselines3.common.buffers import BaseBuffer, ReplayBuffer
 from stable_baselines3.common.vec_env import VecNormalize
 
+from sb3_adrqn.common.sum_tree import SumTree
 from sb3_adrqn.common.type_aliases import RecurrentSequenceReplayBufferSamples
 
 try:
@@ -366,3 +367,73 @@ class RecurrentSequenceReplayBuffer(ReplayBuffer):
 
 def _get(obs: Any, key: str | None) -> Any:
     return obs if key is None else obs[key]
+
+
+class PrioritizedSequenceReplayBuffer(RecurrentSequenceReplayBuffer):
+    """
+    Prioritised sequence replay (Schaul et al. 2016; R2D2, Kapturowski et al. 2019): windows are drawn with
+    probability ``p_i^α / Σ_k p_k^α`` where ``p_i`` is the priority of the window that starts at transition ``i``,
+    held in a :class:`~sb3_adrqn.common.sum_tree.SumTree` (vectorised, stratified sampling). New transitions get the
+    largest priority seen so far, so each is replayed at least about once; the algorithm gives back
+    ``η·max|δ| + (1−η)·mean|δ|`` of each sampled window with :meth:`update_priorities`. Samples carry
+    importance-sampling weights ``(P_min / P_i)^β`` (normalised by the batch maximum) and the flat start indices.
+
+    Everything else (windows, masks, terminal observations, stored states) is as in
+    :class:`RecurrentSequenceReplayBuffer`.
+
+    :param alpha: Priority exponent ``α`` (0: uniform sampling; 0.6 in PER, 0.9 in R2D2).
+    :param eps: Added to every priority, so that no stored window becomes impossible to sample.
+    :param kwargs: The arguments of :class:`RecurrentSequenceReplayBuffer`.
+    """
+
+    def __init__(self, *args: Any, alpha: float = 0.6, eps: float = 1e-6, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        if not alpha >= 0:
+            raise ValueError(f"alpha (the priority exponent) must be >= 0, got {alpha}")
+        if not eps > 0:
+            raise ValueError(f"eps must be > 0, got {eps}")
+        self.alpha = float(alpha)
+        self.eps = float(eps)
+        self.max_priority = 1.0
+        self.priorities = SumTree(self.buffer_size * self.n_envs)
+
+    def _write(self, *args: Any) -> None:
+        pos = self.pos
+        super()._write(*args)
+        envs = np.arange(self.n_envs)
+        # The new starts get the largest priority so far; the write head (not a valid start) gets none.
+        self.priorities.update(pos * self.n_envs + envs, self.max_priority**self.alpha)
+        self.priorities.update(self.pos * self.n_envs + envs, 0.0)
+
+    def sample(  # type: ignore[override]
+        self, batch_size: int, env: VecNormalize | None = None, beta: float = 0.4
+    ) -> RecurrentSequenceReplayBufferSamples:
+        """
+        Sample ``batch_size`` windows in proportion to their priority.
+
+        :param batch_size: Number of windows ``B``.
+        :param env: Associated VecNormalize env, to normalize observations and rewards.
+        :param beta: Importance-sampling exponent ``β`` (0: no correction, 1: full correction).
+        :return: As :meth:`RecurrentSequenceReplayBuffer.sample`, plus ``weights`` and ``indices``.
+        """
+        if self.size() == 0:
+            raise ValueError("Cannot sample from an empty replay buffer")
+        indices = self.priorities.sample(batch_size)
+        starts, env_indices = np.divmod(indices, self.n_envs)
+        probs = self.priorities[indices]
+        weights = (probs.min() / probs) ** beta  # (N P_i)^-β / max_j (N P_j)^-β over the batch
+        samples = self._get_windows(starts, env_indices, env)
+        return samples._replace(weights=self.to_torch(weights.astype(np.float32)), indices=indices)
+
+    def update_priorities(self, indices: np.ndarray, priorities: np.ndarray) -> None:
+        """
+        Set the priorities of the windows sampled at ``indices`` (the ``indices`` of a sample).
+
+        :param indices: Flat start indices ``t * n_envs + env``.
+        :param priorities: New priorities ``p_i >= 0`` (before the exponent ``α``).
+        """
+        priorities = np.asarray(priorities, dtype=np.float64).reshape(-1)
+        if not np.all(np.isfinite(priorities)):
+            raise ValueError(f"Non-finite priorities (NaN or inf, a diverging TD error?): {priorities}")
+        self.priorities.update(indices, (np.abs(priorities) + self.eps) ** self.alpha)
+        self.max_priority = max(self.max_priority, float(np.abs(priorities).max(initial=0.0)) + self.eps)

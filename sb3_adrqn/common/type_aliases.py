@@ -27,6 +27,9 @@ class RecurrentSequenceReplayBufferSamples(NamedTuple):
     :param mask: 1 for real steps of the window, 0 for padding after the episode end or the write head, ``[B, L]``.
     :param lstm_states: With ``store_lstm_states``: the acting-time ``(h, c)`` at each window's start (the state the
         agent had before its first observation), each ``(n_layers, B, hidden)``; else ``None``.
+    :param weights: With prioritised replay: the importance-sampling weight of each window, ``[B]``; else ``None``.
+    :param indices: With prioritised replay: the flat ``t * n_envs + env`` index of each window's start, ``[B]``, to
+        give back to ``update_priorities``; else ``None``.
     """
 
     observations: th.Tensor | TensorDict
@@ -35,3 +38,5 @@ class RecurrentSequenceReplayBufferSamples(NamedTuple):
     dones: th.Tensor
     mask: th.Tensor
     lstm_states: tuple[th.Tensor, th.Tensor] | None = None
+    weights: th.Tensor | None = None
+    indices: np.ndarray | None = None

@@ -1,0 +1,108 @@
+"""Ablation of the R2D2-style options: ADRQN as in the paper, each option switched on alone, and all of them together
+("R2D2-style"), several seeds each, on a flickering POMDP. Writes a section of docs/results.md.
+
+    python benchmarks/ablation.py --env CartPole-v1 --timesteps 50000 --seeds 0 1 2
+    python benchmarks/ablation.py --env MinAtar/Breakout-v1 --timesteps 30000 --seeds 0 1 2
+
+Runs already finished under ``--output`` (same env, option, seed and steps) are reused, so an interrupted study
+continues where it stopped.
+"""
+
+import argparse
+import json
+import multiprocessing as mp
+import time
+from pathlib import Path
+
+import numpy as np
+from _report import write_section  # benchmarks/ is on sys.path when run as a script
+
+ROOT = Path(__file__).resolve().parent.parent
+RESULTS = ROOT / "docs" / "results.md"
+
+#: name -> (ADRQN keyword overrides on top of the ``sb3-adrqn train`` defaults, feed the previous reward)
+CONFIGS: dict[str, tuple[dict, bool]] = {
+    "paper": ({}, False),
+    "double_q": ({"double_q": True}, False),
+    "dueling": ({"policy_kwargs": {"dueling": True}}, False),
+    "n_steps=3": ({"n_steps": 3}, False),
+    "burn_in=5": ({"burn_in": 5}, False),
+    "stored_state": ({"stored_state": True}, False),
+    "prioritized": ({"prioritized": True}, False),
+    "prev_reward": ({}, True),
+    "R2D2-style": ({"double_q": True, "policy_kwargs": {"dueling": True}, "n_steps": 3, "burn_in": 5,
+                    "stored_state": True, "prioritized": True}, True),
+}
+
+
+def run_one(job):
+    import torch as th
+
+    th.set_num_threads(1)
+    from sb3_adrqn.experiments import train
+
+    name, env, seed, timesteps, flicker, episodes, out = job
+    done = Path(out) / "ablation.json"
+    if done.exists():
+        cached = json.loads(done.read_text())
+        if cached["timesteps"] == timesteps and cached["seed"] == seed and cached["env"] == env:
+            return cached
+    hyperparams, prev_reward = CONFIGS[name]
+    result = train(algo="adrqn", env=env, flicker=flicker, timesteps=timesteps, seed=seed, eval_episodes=episodes,
+                   output=out, progress_bar=False, device="cpu", hyperparams=hyperparams, prev_reward=prev_reward)
+    result["config"] = name
+    done.write_text(json.dumps(result, indent=2))
+    return result
+
+
+def main():
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--env", default="CartPole-v1")
+    parser.add_argument("--timesteps", type=int, default=50_000)
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    parser.add_argument("--configs", nargs="+", default=list(CONFIGS), choices=list(CONFIGS))
+    parser.add_argument("--flicker", type=float, default=0.5)
+    parser.add_argument("--episodes", type=int, default=20, help="greedy test episodes per run")
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--output", default="/tmp/sb3_adrqn_ablation")
+    parser.add_argument("--no-write", action="store_true")
+    args = parser.parse_args()
+
+    tag = args.env.replace("/", "-")
+    start = time.time()
+    jobs = [(name, args.env, seed, args.timesteps, args.flicker, args.episodes,
+             str(Path(args.output) / tag / name.replace("=", "")))
+            for name in args.configs for seed in args.seeds]
+    with mp.get_context("spawn").Pool(args.workers) as pool:
+        results = pool.map(run_one, jobs)
+    minutes = (time.time() - start) / 60
+
+    by_name = {name: [r for r in results if r["config"] == name] for name in args.configs}
+    base = np.mean([r["mean_reward"] for r in by_name["paper"]]) if "paper" in by_name else None
+    lines = ["| option | per-seed test score | mean ± std over seeds | Δ mean vs paper | train min / run |",
+             "|---|---|---|---|---|"]
+    for name, runs in by_name.items():
+        scores = np.array([r["mean_reward"] for r in runs])
+        delta = "" if base is None or name == "paper" else f"{scores.mean() - base:+.1f}"
+        lines.append(f"| {name} | " + ", ".join(f"{s:.1f}" for s in scores) + f" | {scores.mean():.1f} ± {scores.std():.1f} "
+                     f"| {delta} | {np.mean([r['train_seconds'] for r in runs]) / 60:.1f} |")
+    cmd = (f"python benchmarks/ablation.py --env {args.env} --timesteps {args.timesteps} --seeds "
+           + " ".join(map(str, args.seeds)) + f" --flicker {args.flicker:g} --episodes {args.episodes}")
+    section_id = f"ablation-{tag}"
+    section = (
+        f"<!-- {section_id} -->\n## Ablation on {args.env}, flicker {args.flicker:g}: the R2D2-style options\n\n"
+        f"ADRQN with the `sb3-adrqn train` defaults for this env ({args.timesteps} steps, seeds {args.seeds}), each "
+        "option switched on alone, and all of them together (`R2D2-style`: double_q, dueling, n_steps=3, burn_in=5, "
+        "stored_state, prioritized, prev_reward). Score: mean of "
+        f"{args.episodes} greedy test episodes on separately seeded envs, per seed. {args.workers} runs in parallel on "
+        f"{mp.cpu_count()} CPU cores, one torch thread each; {minutes:.0f} minutes for this invocation (runs reused from "
+        f"an earlier invocation count 0). Date: {time.strftime('%Y-%m-%d')}.\n\n"
+        f"Command:\n\n```bash\n{cmd}\n```\n\n" + "\n".join(lines) + f"\n<!-- /{section_id} -->\n"
+    )
+    print(section)
+    if not args.no_write:
+        write_section(RESULTS, section_id, section, "Results")
+
+
+if __name__ == "__main__":
+    main()

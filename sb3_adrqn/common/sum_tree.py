@@ -1,0 +1,87 @@
+"""A vectorised sum-tree: batched priority updates and batched proportional sampling in ``O(B log N)`` numpy work."""
+
+import numpy as np
+
+
+class SumTree:
+    """
+    Binary tree over ``capacity`` non-negative leaf values in which each inner node holds the sum of its children.
+    Updates and searches take whole batches of indices and walk the ``log2(capacity)`` levels once, vectorised over
+    the batch (no per-sample Python loop). Sums are recomputed from the children at each update, so they do not
+    drift as incremental deltas would.
+
+    :param capacity: Number of leaves.
+    """
+
+    def __init__(self, capacity: int) -> None:
+        if capacity < 1:
+            raise ValueError(f"SumTree capacity must be >= 1, got {capacity}")
+        self.capacity = int(capacity)
+        self._depth = int(np.ceil(np.log2(self.capacity))) if self.capacity > 1 else 0
+        self._leaves = 1 << self._depth  # a power of two >= capacity
+        # Node 1 is the root, node i has children 2i and 2i + 1, leaf j is node leaves + j (node 0 unused).
+        self._tree = np.zeros(2 * self._leaves, dtype=np.float64)
+
+    @property
+    def total(self) -> float:
+        """Sum of all leaf values."""
+        return float(self._tree[1])
+
+    def __getitem__(self, indices: np.ndarray | int) -> np.ndarray:
+        """Leaf values at ``indices``."""
+        return self._tree[self._leaves + np.asarray(indices, dtype=np.int64)]
+
+    def update(self, indices: np.ndarray, values: np.ndarray) -> None:
+        """
+        Set the leaves ``indices`` to ``values`` (for a repeated index the last value wins) and refresh the sums.
+
+        :param indices: Leaf indices in ``[0, capacity)``.
+        :param values: Non-negative finite values, broadcastable to ``indices``.
+        """
+        indices = np.asarray(indices, dtype=np.int64).reshape(-1)
+        values = np.broadcast_to(np.asarray(values, dtype=np.float64), indices.shape)
+        if indices.size == 0:
+            return
+        if indices.min() < 0 or indices.max() >= self.capacity:
+            raise IndexError(f"SumTree leaf index out of range [0, {self.capacity}): {indices}")
+        if not np.all(np.isfinite(values)) or values.min() < 0:
+            raise ValueError(f"SumTree values must be finite and >= 0, got {values}")
+        nodes = self._leaves + indices
+        self._tree[nodes] = values
+        for _ in range(self._depth):  # one vectorised pass per level, leaves to root
+            nodes = np.unique(nodes >> 1)
+            self._tree[nodes] = self._tree[2 * nodes] + self._tree[2 * nodes + 1]
+
+    def find(self, mass: np.ndarray) -> np.ndarray:
+        """
+        For each ``mass`` in ``[0, total)``, the leaf ``j`` with ``sum(leaves[:j]) <= mass < sum(leaves[:j + 1])``:
+        a leaf is found with probability proportional to its value when ``mass`` is uniform. Leaves of value 0 are
+        never returned.
+
+        :param mass: Prefix-sum targets, any shape.
+        :return: Leaf indices, the shape of ``mass``.
+        """
+        mass = np.array(mass, dtype=np.float64, copy=True)
+        nodes = np.ones(mass.shape, dtype=np.int64)
+        for _ in range(self._depth):  # one vectorised step per level, root to leaves
+            left = self._tree[2 * nodes]
+            # Go right when the mass is past the left subtree, but never into an empty subtree (rounding).
+            right = (mass >= left) & (self._tree[2 * nodes + 1] > 0)
+            mass = np.where(right, mass - left, mass)
+            nodes = 2 * nodes + right
+        return np.minimum(nodes - self._leaves, self.capacity - 1)
+
+    def sample(self, batch_size: int, rng: np.random.Generator | None = None) -> np.ndarray:
+        """
+        Stratified proportional sampling: one leaf from each of ``batch_size`` equal slices of the total mass.
+
+        :param batch_size: Number of leaves.
+        :param rng: Random generator (default: NumPy's global one, which SB3 seeds).
+        :return: Leaf indices ``[batch_size]``.
+        """
+        total = self.total
+        if not total > 0:
+            raise ValueError("Cannot sample from a SumTree whose leaves are all zero")
+        uniform = (rng.random(batch_size) if rng is not None else np.random.random_sample(batch_size))
+        mass = (np.arange(batch_size) + uniform) * (total / batch_size)
+        return self.find(np.minimum(mass, np.nextafter(total, 0)))

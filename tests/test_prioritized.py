@@ -1,0 +1,157 @@
+import numpy as np
+import pytest
+import torch as th
+from gymnasium import spaces
+from test_buffers import N_ACTIONS, OBS_SPACE, check_windows, fill
+
+from sb3_adrqn import ADRQN
+from sb3_adrqn.adrqn.adrqn import sequence_priorities
+from sb3_adrqn.common.buffers import PrioritizedSequenceReplayBuffer, RecurrentSequenceReplayBuffer
+from sb3_adrqn.common.sum_tree import SumTree
+from sb3_adrqn.envs import make_flicker_env
+
+SMALL = dict(lstm_hidden_size=16, action_embedding_dim=8)
+FAST = dict(learning_starts=50, buffer_size=2000, target_update_interval=100, batch_size=8, train_freq=2)
+
+
+def test_sum_tree_sums_and_proportional_search():
+    rng = np.random.default_rng(0)
+    tree = SumTree(13)  # not a power of two
+    values = rng.random(13) * (rng.random(13) > 0.3)  # some zero leaves
+    tree.update(np.arange(13), values)
+    assert tree.total == pytest.approx(values.sum())
+    np.testing.assert_array_equal(tree[np.arange(13)], values)
+    # Uniform masses land on each leaf in proportion to its value, never on a zero leaf.
+    found = tree.find(rng.random(200_000) * tree.total)
+    freq = np.bincount(found, minlength=13) / found.size
+    np.testing.assert_allclose(freq, values / values.sum(), atol=0.005)
+    assert not np.isin(found, np.flatnonzero(values == 0)).any()
+    # Masses on the boundaries between leaves, and the largest mass below the total, still avoid zero leaves.
+    edges = np.concatenate([[0.0], np.cumsum(values)[:-1], [np.nextafter(tree.total, 0)]])
+    assert (tree[tree.find(edges)] > 0).all()
+    # Updates keep the sums exact (recomputed, no drift), duplicates: the last value wins.
+    tree.update(np.array([2, 2, 5]), np.array([1.0, 4.0, 0.0]))
+    values[2], values[5] = 4.0, 0.0
+    assert tree.total == pytest.approx(values.sum())
+    # Stratified sampling of a batch follows the priorities too.
+    counts = np.bincount(np.concatenate([tree.sample(64) for _ in range(2000)]), minlength=13)
+    np.testing.assert_allclose(counts / counts.sum(), values / values.sum(), atol=0.005)
+
+
+def test_sum_tree_errors():
+    tree = SumTree(4)
+    with pytest.raises(ValueError, match="all zero"):
+        tree.sample(2)
+    with pytest.raises(IndexError, match="out of range"):
+        tree.update(np.array([4]), np.array([1.0]))
+    with pytest.raises(ValueError, match="finite and >= 0"):
+        tree.update(np.array([0]), np.array([np.nan]))
+    with pytest.raises(ValueError, match="finite and >= 0"):
+        tree.update(np.array([0]), np.array([-1.0]))
+    with pytest.raises(ValueError, match="capacity"):
+        SumTree(0)
+    single = SumTree(1)
+    single.update(np.array([0]), np.array([2.0]))
+    np.testing.assert_array_equal(single.sample(3), [0, 0, 0])
+
+
+def make_buffer(n_envs=2, per_env=30, seq_len=5, alpha=1.0):
+    return PrioritizedSequenceReplayBuffer(
+        per_env * n_envs, OBS_SPACE, spaces.Discrete(N_ACTIONS), "cpu", n_envs, sequence_length=seq_len, alpha=alpha
+    )
+
+
+@pytest.mark.parametrize("steps", [20, 200])  # before and after the buffer wraps around
+def test_prioritized_windows_are_valid_and_new_steps_get_max_priority(steps):
+    rng = np.random.default_rng(1)
+    np.random.seed(1)
+    buffer = make_buffer()
+    heads = fill(buffer, 2, steps, rng)
+    samples = buffer.sample(64, beta=0.5)
+    check_windows(samples, 5, heads)  # same window semantics as the uniform buffer
+    assert samples.weights.shape == (64,) and samples.indices.shape == (64,)
+    stored = np.arange(buffer.size()) if not buffer.full else np.delete(np.arange(buffer.buffer_size), buffer.pos)
+    leaves = buffer.priorities[(stored[:, None] * 2 + np.arange(2)).reshape(-1)]
+    np.testing.assert_allclose(leaves, 1.0)  # every stored start: the initial max priority
+    head = buffer.priorities[buffer.pos * 2 + np.arange(2)]
+    np.testing.assert_array_equal(head, 0.0)  # the write head is never a start
+    buffer.update_priorities(samples.indices[:1], np.array([7.0]))
+    fill(buffer, 2, 1, rng)
+    np.testing.assert_allclose(buffer.priorities[((buffer.pos - 1) % buffer.buffer_size) * 2 + np.arange(2)], 7.0 + buffer.eps)
+
+
+def test_priorities_change_sampling_frequencies_and_weights():
+    rng = np.random.default_rng(2)
+    np.random.seed(2)
+    buffer = make_buffer(alpha=0.5)
+    fill(buffer, 2, 25, rng)
+    indices = np.arange(50)
+    priorities = np.ones(50)
+    priorities[7], priorities[30] = 16.0, 4.0  # p^α: 4 and 2 against 1 for the 48 others
+    buffer.update_priorities(indices, priorities - buffer.eps)
+    expected = np.sqrt(priorities) / np.sqrt(priorities).sum()
+    counts = np.zeros(50)
+    for _ in range(1500):
+        samples = buffer.sample(32, beta=0.7)
+        counts += np.bincount(samples.indices, minlength=50)
+    np.testing.assert_allclose(counts / counts.sum(), expected, atol=0.004)
+    # Windows start where their index says.
+    starts, envs = np.divmod(samples.indices, 2)
+    np.testing.assert_array_equal(samples.observations[:, 0].numpy(), buffer.observations[starts, envs])
+    # Importance weights: (P_min / P_i)^β over the batch, the largest is 1.
+    probs = expected[samples.indices]
+    np.testing.assert_allclose(samples.weights.numpy(), (probs.min() / probs) ** 0.7, rtol=1e-5)
+    assert samples.weights.max() == pytest.approx(1.0)
+    with pytest.raises(ValueError, match="Non-finite priorities"):
+        buffer.update_priorities(indices[:1], np.array([np.inf]))
+    with pytest.raises(ValueError, match="alpha"):
+        make_buffer(alpha=-1.0)
+
+
+def test_sequence_priorities_by_hand():
+    td = th.tensor([[1.0, -3.0, 2.0, 100.0], [0.5, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0]])
+    mask = th.tensor([[1.0, 1.0, 1.0, 0.0], [1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0]])  # padding is ignored
+    p = sequence_priorities(td, mask, eta=0.9)
+    th.testing.assert_close(p, th.tensor([0.9 * 3 + 0.1 * 2, 0.5, 0.0]))
+
+
+def test_adrqn_prioritized_training_updates_priorities(tmp_path):
+    env = make_flicker_env("CartPole-v1", seed=0)
+    model = ADRQN("MlpLstmPolicy", env, policy_kwargs=SMALL, prioritized=True, priority_alpha=0.9, seed=0, **FAST)
+    assert isinstance(model.replay_buffer, PrioritizedSequenceReplayBuffer) and model.replay_buffer.alpha == 0.9
+    given = []
+    original = model.replay_buffer.update_priorities
+
+    def spy(indices, priorities):
+        given.append((indices.copy(), priorities.copy()))
+        original(indices, priorities)
+
+    model.replay_buffer.update_priorities = spy
+    model.learn(300)
+    assert model._n_updates > 0 and len(given) == model._n_updates
+    indices, priorities = given[-1]
+    assert indices.shape == priorities.shape == (8,) and np.all(priorities >= 0)
+    np.testing.assert_allclose(model.replay_buffer.priorities[indices[-1:]], (priorities[-1] + 1e-6) ** 0.9, rtol=1e-6)
+    assert 0.4 < model.logger.name_to_value["train/priority_beta"] <= 1.0  # annealed from priority_beta towards 1
+    # The replay buffer round-trips, and a prioritized buffer does not load into a uniform model.
+    del model.replay_buffer.update_priorities
+    model.save_replay_buffer(tmp_path / "buffer.pkl")
+    model.load_replay_buffer(tmp_path / "buffer.pkl")
+    assert isinstance(model.replay_buffer, PrioritizedSequenceReplayBuffer)
+    uniform = ADRQN("MlpLstmPolicy", env, policy_kwargs=SMALL, **FAST)
+    with pytest.raises(ValueError, match="prioritized"):
+        uniform.load_replay_buffer(tmp_path / "buffer.pkl")
+
+
+def test_prioritized_argument_errors():
+    env = make_flicker_env("CartPole-v1", seed=0)
+    with pytest.raises(ValueError, match="contradicts prioritized"):
+        ADRQN("MlpLstmPolicy", env, prioritized=True, replay_buffer_class=RecurrentSequenceReplayBuffer)
+    with pytest.raises(ValueError, match="contradicts prioritized"):
+        ADRQN("MlpLstmPolicy", env, replay_buffer_class=PrioritizedSequenceReplayBuffer)
+    with pytest.raises(ValueError, match="priority_alpha"):
+        ADRQN("MlpLstmPolicy", env, prioritized=True, priority_alpha=-0.1)
+    with pytest.raises(ValueError, match="priority_beta"):
+        ADRQN("MlpLstmPolicy", env, prioritized=True, priority_beta=1.5)
+    with pytest.raises(ValueError, match="priority_eta"):
+        ADRQN("MlpLstmPolicy", env, prioritized=True, priority_eta=float("nan"))
