@@ -33,7 +33,7 @@ from stable_baselines3.common.vec_env import VecFrameStack
 from torch.nn import functional as F
 
 from sb3_adrqn import ADRQN
-from sb3_adrqn.common.buffers import RecurrentSequenceReplayBuffer
+from sb3_adrqn.common.buffers import PrioritizedSequenceReplayBuffer, RecurrentSequenceReplayBuffer
 from sb3_adrqn.envs import make_flicker_atari_env, register_atari
 
 DOC = Path(__file__).resolve().parent.parent / "docs" / "benchmarks.md"
@@ -86,8 +86,8 @@ def adrqn_model(env, seq_len=10, batch=32, buffer_size=20_000, **kwargs):
                  device="cpu", seed=0, **kwargs)
 
 
-def adrqn_update_overhead(env, seq_len, batch, repeats, rng):
-    model = adrqn_model(env, seq_len, batch)
+def adrqn_update_overhead(env, seq_len, batch, repeats, rng, **model_kwargs):
+    model = adrqn_model(env, seq_len, batch, **model_kwargs)
     model.set_logger(__import__("stable_baselines3.common.logger", fromlist=["configure"]).configure(None, []))
     fill_recurrent(model.replay_buffer, 2_000, rng)
     data = model.replay_buffer.sample(batch)
@@ -238,17 +238,19 @@ def training_speed(n_steps):
     return adrqn, n_steps / (time.perf_counter() - start)
 
 
-def replay_memory(capacity, rng):
+def replay_memory(capacity, rng, buffer_class=RecurrentSequenceReplayBuffer):
     gc.collect()
     process = psutil.Process(os.getpid())
     before = process.memory_info().rss
-    buffer = RecurrentSequenceReplayBuffer(capacity, frames_space(), spaces.Discrete(N_ACTIONS), "cpu", 1)
+    buffer = buffer_class(capacity, frames_space(), spaces.Discrete(N_ACTIONS), "cpu", 1)
     start = time.perf_counter()
     fill_recurrent(buffer, capacity + 10, rng)  # wraps around: every slot written
     fill_seconds = time.perf_counter() - start
     rss = process.memory_info().rss - before
     arrays = [*buffer.observations.values(), buffer.actions, buffer.rewards, buffer.dones, buffer.timeouts,
               buffer.terminal_slot, *buffer.terminal_observations.values()]
+    if isinstance(buffer, PrioritizedSequenceReplayBuffer):
+        arrays.append(buffer.priorities._tree)
     per_transition = sum(a.nbytes for a in arrays) / capacity
     frame_part = buffer.observations["obs"].nbytes / capacity
     return buffer, per_transition, frame_part, rss, fill_seconds
@@ -274,11 +276,13 @@ def main():
 
     # 1. Update overhead
     full, net, sample, _ = adrqn_update_overhead(env, 10, 32, repeats, rng)
+    p_full, p_net, _, _ = adrqn_update_overhead(env, 10, 32, repeats, rng, prioritized=True)
     dqn_full, dqn_net, _ = dqn_update_overhead(repeats, rng)
     adrqn_macs, dqn_macs = update_macs(10, 32)
     out += ["### 1. Update overhead (B=32, L=10, 84×84 frames)", "",
             "| | full update (ms, median) | bare network work (ms, median) | ratio | multiply-adds per update |", "|---|---|---|---|---|",
             f"| ADRQN `CnnLstmPolicy` | {full * 1e3:.1f} | {net * 1e3:.1f} | {full / net:.3f} | {adrqn_macs / 1e9:.2f} G |",
+            f"| ADRQN `CnnLstmPolicy`, `prioritized=True` | {p_full * 1e3:.1f} | {p_net * 1e3:.1f} | {p_full / p_net:.3f} | {adrqn_macs / 1e9:.2f} G |",
             f"| SB3 DQN `CnnPolicy` (4 frames) | {dqn_full * 1e3:.1f} | {dqn_net * 1e3:.1f} | {dqn_full / dqn_net:.3f} | {dqn_macs / 1e9:.2f} G |",
             "", f"Target: ADRQN ratio ≤ 1.15. ADRQN/DQN time per update: {full / dqn_full:.1f}×; "
             f"multiply-add ratio (inherent cost): {adrqn_macs / dqn_macs:.1f}×.", ""]
@@ -318,7 +322,24 @@ def main():
             f"| time to fill it through `add` | {fill_s:.1f} s |",
             f"| sample 32 windows of 10 | {sample_full * 1e3:.2f} ms = {sample_full / full * 100:.1f}% of one update |",
             "", "Targets: ≤ 1.1× one frame plus the small per-transition fields; sampling ≤ 10% of one update.", ""]
-    buffer = None  # release the 2.6 GiB before the scaling runs
+    buffer = None  # release the 2.6 GiB before the next buffer
+    gc.collect()
+
+    # 4b. The same with prioritised windows (sum-tree sampling, then the priority update of the sampled windows)
+    buffer, p_per_transition, _, p_rss, p_fill_s = replay_memory(capacity, rng, PrioritizedSequenceReplayBuffer)
+    p_sample = timeit(lambda: buffer.sample(32, beta=0.5), 50)
+    indices = buffer.sample(32).indices
+    p_update = timeit(lambda: buffer.update_priorities(indices, rng.random(32)), 50)
+    out += [f"### 4b. Prioritised replay (`prioritized=True`, {capacity:,} transitions)", "",
+            "| | value |", "|---|---|",
+            f"| bytes per transition (all arrays, sum-tree included) | {p_per_transition:,.0f} ({p_per_transition / 7056:.4f}× one frame) |",
+            f"| resident memory of the full buffer | {p_rss / 2**30:.2f} GiB |",
+            f"| time to fill it through `add` | {p_fill_s:.1f} s |",
+            f"| sample 32 windows of 10 by priority | {p_sample * 1e3:.2f} ms = {p_sample / p_full * 100:.1f}% of one prioritised update |",
+            f"| update the 32 priorities | {p_update * 1e3:.2f} ms = {p_update / p_full * 100:.2f}% of one prioritised update |",
+            f"| sampling + priority update vs uniform sampling | {(p_sample + p_update) / sample_full:.1f}× |",
+            "", "Target (sampling ≤ 10% of one update) with the sum-tree on.", ""]
+    buffer = None
     gc.collect()
 
     # 5. Scaling

@@ -402,8 +402,10 @@ class PrioritizedSequenceReplayBuffer(RecurrentSequenceReplayBuffer):
         super()._write(*args)
         envs = np.arange(self.n_envs)
         # The new starts get the largest priority so far; the write head (not a valid start) gets none.
-        self.priorities.update(pos * self.n_envs + envs, self.max_priority**self.alpha)
-        self.priorities.update(self.pos * self.n_envs + envs, 0.0)
+        self.priorities.update(
+            np.concatenate([pos * self.n_envs + envs, self.pos * self.n_envs + envs]),
+            np.repeat([self.max_priority**self.alpha, 0.0], self.n_envs),
+        )
 
     def sample(  # type: ignore[override]
         self, batch_size: int, env: VecNormalize | None = None, beta: float = 0.4

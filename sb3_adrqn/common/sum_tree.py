@@ -48,9 +48,10 @@ class SumTree:
             raise ValueError(f"SumTree values must be finite and >= 0, got {values}")
         nodes = self._leaves + indices
         self._tree[nodes] = values
+        tree = self._tree
         for _ in range(self._depth):  # one vectorised pass per level, leaves to root
-            nodes = np.unique(nodes >> 1)
-            self._tree[nodes] = self._tree[2 * nodes] + self._tree[2 * nodes + 1]
+            nodes = nodes >> 1  # a parent listed twice is written twice with the same sum: harmless
+            tree[nodes] = tree[2 * nodes] + tree[2 * nodes + 1]
 
     def find(self, mass: np.ndarray) -> np.ndarray:
         """
