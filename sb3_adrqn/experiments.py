@@ -111,14 +111,70 @@ def latest_checkpoint(run_dir: Path) -> tuple[Path, Path | None] | None:
     """The newest ``checkpoints/model_<N>_steps.zip`` of a run and its replay buffer, if any."""
     found = []
     for path in (run_dir / "checkpoints").glob("model_*_steps.zip"):
-        match = re.fullmatch(r"model_(\d+)_steps\.zip", path.name)
-        if match:
-            found.append((int(match.group(1)), path))
+        if re.fullmatch(r"model_(\d+)_steps\.zip", path.name):
+            found.append((checkpoint_steps(path), path))
     if not found:
         return None
     steps, path = max(found)
     buffer = run_dir / "checkpoints" / f"model_replay_buffer_{steps}_steps.pkl"
     return path, buffer if buffer.exists() else None
+
+
+class SeededEvalCallback(EvalCallback):
+    """
+    SB3's ``EvalCallback`` with the eval env re-seeded before each evaluation: every evaluation plays the same
+    episodes (less noise between the points of a curve), and a resumed run evaluates exactly like an uninterrupted one.
+
+    :param eval_seed: Seed given to the eval env before each evaluation.
+    :param args: The arguments of ``EvalCallback``.
+    :param kwargs: The keyword arguments of ``EvalCallback``.
+    """
+
+    def __init__(self, eval_seed: int, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.eval_seed = eval_seed
+
+    def _on_step(self) -> bool:
+        if self.eval_freq > 0 and self.n_calls % self.eval_freq == 0:
+            self.eval_env.seed(self.eval_seed)
+        return super()._on_step()
+
+
+def checkpoint_steps(path: Path) -> int:
+    """The step count in a ``model_<N>_steps.zip`` checkpoint name."""
+    match = re.fullmatch(r"model_(\d+)_steps\.zip", Path(path).name)
+    if match is None:
+        raise ValueError(f"{path} is not named like a checkpoint (model_<N>_steps.zip)")
+    return int(match.group(1))
+
+
+def _trim_monitor_logs(monitor_dir: Path, steps_per_env: int) -> None:
+    """Drop the Monitor rows of episodes that ended after ``steps_per_env`` steps of their env (written after the
+    checkpoint a run resumes from, they will be written again)."""
+    for path in monitor_dir.glob("*.monitor.csv"):
+        lines = path.read_text().splitlines(keepends=True)
+        header, rows = lines[:2], lines[2:]
+        keep, steps = [], 0
+        for row in rows:
+            steps += int(row.split(",")[1])
+            if steps > steps_per_env:
+                break
+            keep.append(row)
+        if len(keep) < len(rows):
+            path.write_text("".join(header + keep))
+
+
+def _restore_evaluations(callback: EvalCallback, path: Path, num_timesteps: int) -> None:
+    """Give a resumed run's ``EvalCallback`` the evaluations made up to the checkpoint, so none is lost."""
+    if not path.exists():
+        return
+    data = np.load(path)
+    keep = data["timesteps"] <= num_timesteps
+    callback.evaluations_timesteps = [int(t) for t in data["timesteps"][keep]]
+    callback.evaluations_results = [list(r) for r in data["results"][keep]]
+    callback.evaluations_length = [list(n) for n in data["ep_lengths"][keep]]
+    if callback.evaluations_results:
+        callback.best_mean_reward = float(max(np.mean(r) for r in callback.evaluations_results))
 
 
 def train(
@@ -156,14 +212,19 @@ def train(
     run_dir.mkdir(parents=True, exist_ok=True)
     if prev_reward and not uses_action:
         raise ValueError(f"prev_reward needs an action-using variant (adrqn or ddrqn), got {algo}")
+    checkpoint = latest_checkpoint(run_dir) if resume else None
+    monitor_kwargs = None
+    if checkpoint is not None:
+        # Keep the Monitor logs of the steps the checkpoint holds and append to them (not overwrite).
+        _trim_monitor_logs(run_dir / "monitor", checkpoint_steps(checkpoint[0]) // n_envs)
+        monitor_kwargs = dict(override_existing=False)
     train_env = make_env(env, n_envs=n_envs, flicker=flicker, seed=seed, prev_action=uses_action,
-                         prev_reward=prev_reward, monitor_dir=str(run_dir / "monitor"))
+                         prev_reward=prev_reward, monitor_dir=str(run_dir / "monitor"), monitor_kwargs=monitor_kwargs)
     policy, kwargs = default_hyperparams(env)
     overrides = dict(hyperparams or {})
     kwargs["policy_kwargs"] = {**kwargs.get("policy_kwargs", {}), **overrides.pop("policy_kwargs", {})}
     kwargs.update(overrides)
 
-    checkpoint = latest_checkpoint(run_dir) if resume else None
     if checkpoint is not None:
         model = algo_class.load(checkpoint[0], env=train_env, device=device, tensorboard_log=str(run_dir / "tb"))
         if checkpoint[1] is not None:
@@ -177,11 +238,17 @@ def train(
                             prev_reward=prev_reward)
         if isinstance(model.get_env(), VecTransposeImage):  # as SB3 did for the training env
             eval_env = VecTransposeImage(eval_env)
-        callbacks.append(EvalCallback(eval_env, eval_freq=max(eval_freq // n_envs, 1), n_eval_episodes=eval_episodes,
-                                      log_path=str(run_dir), best_model_save_path=str(run_dir), verbose=0))
+        evaluation = SeededEvalCallback(seed + 20_000, eval_env, eval_freq=max(eval_freq // n_envs, 1),
+                                        n_eval_episodes=eval_episodes, log_path=str(run_dir),
+                                        best_model_save_path=str(run_dir), verbose=0)
+        if checkpoint is not None:
+            _restore_evaluations(evaluation, run_dir / "evaluations.npz", model.num_timesteps)
+        callbacks.append(evaluation)
     if checkpoint_freq > 0:
         callbacks.append(CheckpointCallback(max(checkpoint_freq // n_envs, 1), str(run_dir / "checkpoints"),
                                             name_prefix="model", save_replay_buffer=True))
+    for callback in callbacks:  # a resumed run evaluates and checkpoints at the same steps as an uninterrupted one
+        callback.n_calls = model.num_timesteps // n_envs
     start = time.time()
     remaining = max(timesteps - model.num_timesteps, 0)
     model.learn(remaining, callback=callbacks or None, progress_bar=progress_bar, reset_num_timesteps=checkpoint is None)

@@ -36,20 +36,42 @@ def test_train_variants_and_arguments(tmp_path):
         assert (tmp_path / f"{algo}_Acrobot-v1_flicker0.2_seed3" / "model.zip").exists()
 
 
+def _monitor_rows(run_dir):
+    rows = []
+    for path in sorted((run_dir / "monitor").glob("*.monitor.csv")):
+        lines = path.read_text().splitlines()[2:]
+        rows.append([(float(r), int(n)) for r, n, _ in (line.split(",") for line in lines)])  # time column differs
+    return rows
+
+
 def test_periodic_evaluation_checkpoints_and_resume(tmp_path):
-    first = train(timesteps=400, eval_episodes=2, output=tmp_path, progress_bar=False, hyperparams=TINY,
-                  eval_freq=200, checkpoint_freq=200)
-    run_dir = tmp_path / "adrqn_CartPole-v1_flicker0.5_seed0"
+    import shutil
+
+    args = dict(timesteps=600, eval_episodes=2, progress_bar=False, hyperparams=TINY, eval_freq=200, checkpoint_freq=200)
+    reference = train(output=tmp_path / "a", **args)
+    run_dir = tmp_path / "a" / "adrqn_CartPole-v1_flicker0.5_seed0"
     evaluations = np.load(run_dir / "evaluations.npz")
-    assert list(evaluations["timesteps"]) == [200, 400]
+    assert list(evaluations["timesteps"]) == [200, 400, 600]
     checkpoint, buffer = latest_checkpoint(run_dir)
-    assert checkpoint.name == "model_400_steps.zip" and buffer is not None
-    resumed = train(timesteps=600, eval_episodes=2, output=tmp_path, progress_bar=False, hyperparams=TINY,
-                    checkpoint_freq=200, resume=True)
+    assert checkpoint.name == "model_600_steps.zip" and buffer is not None
+    # A crash after the checkpoint at step 400: its run folder still has the logs written up to step 600.
+    crashed = tmp_path / "b" / run_dir.name
+    shutil.copytree(run_dir, crashed)
+    for name in ("model_600_steps.zip", "model_replay_buffer_600_steps.pkl"):
+        (crashed / "checkpoints" / name).unlink()
+    resumed = train(output=tmp_path / "b", resume=True, **args)
     assert resumed["resumed_from"].endswith("model_400_steps.zip")
-    assert resumed["timesteps"] == 600 and first["timesteps"] == 400
-    model = ADRQN.load(run_dir / "model.zip")
-    assert model.num_timesteps == 600 and model._n_updates > 0
+    assert resumed["timesteps"] == 600 == reference["timesteps"]
+    # The resumed run is the uninterrupted one: same weights, same evaluations, same training episodes (no Monitor
+    # row lost or written twice), same test score.
+    reference_model, resumed_model = ADRQN.load(run_dir / "model.zip"), ADRQN.load(crashed / "model.zip")
+    for p, q in zip(reference_model.policy.parameters(), resumed_model.policy.parameters(), strict=True):
+        np.testing.assert_allclose(p.detach().numpy(), q.detach().numpy(), rtol=0, atol=1e-6)
+    again = np.load(crashed / "evaluations.npz")
+    np.testing.assert_array_equal(again["timesteps"], evaluations["timesteps"])
+    np.testing.assert_allclose(again["results"], evaluations["results"])
+    assert _monitor_rows(crashed) == _monitor_rows(run_dir)
+    assert resumed["mean_reward"] == reference["mean_reward"]
 
 
 def test_evaluate_is_deterministic_at_epsilon_zero(tmp_path, capsys):
@@ -96,3 +118,15 @@ def test_compare_runs(tmp_path, capsys):
 def test_module_entry_point_help():
     out = subprocess.run([sys.executable, "-m", "sb3_adrqn", "train", "--help"], capture_output=True, text=True, check=True)
     assert "--flicker" in out.stdout and "--algo" in out.stdout and "--resume" in out.stdout
+
+
+def test_prev_reward_option_trains_and_evaluates(tmp_path, capsys):
+    code = main(["train", "--timesteps", "300", "--eval-episodes", "1", "--output", str(tmp_path), "--no-progress-bar",
+                 "--prev-reward", "--hyperparams", json.dumps(TINY)])
+    assert code == 0
+    model_path = tmp_path / "adrqn_CartPole-v1_flicker0.5_seed0" / "model.zip"
+    assert "prev_reward" in ADRQN.load(model_path).observation_space.spaces
+    # evaluate builds the env the model was trained on (the previous reward included)
+    assert main(["evaluate", str(model_path), "--episodes", "2"]) == 0
+    with pytest.raises(ValueError, match="prev_reward needs an action-using variant"):
+        train(algo="drqn", timesteps=10, output=tmp_path, prev_reward=True, progress_bar=False)

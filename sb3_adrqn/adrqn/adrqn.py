@@ -10,9 +10,12 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.base_class import maybe_make_env
 from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, RolloutReturn, Schedule, TrainFreq, TrainFrequencyUnit
 from stable_baselines3.common.utils import LinearSchedule
+from stable_baselines3.common.vec_env import VecEnv
 from stable_baselines3.dqn import DQN
 from torch.nn import functional as F
 
@@ -23,6 +26,7 @@ from sb3_adrqn.adrqn.policies import (
     RecurrentDQNPolicy,
     slice_time,
 )
+from sb3_adrqn.common import env_state
 from sb3_adrqn.common.buffers import PrioritizedSequenceReplayBuffer, RecurrentSequenceReplayBuffer
 from sb3_adrqn.common.type_aliases import RNNStates
 
@@ -236,6 +240,12 @@ class ADRQN(DQN):
         self._acting_state_in: RNNStates | None = None
         self._last_lstm_states: RNNStates | None = None
         self._warned_small_buffer = False
+        #: Saved with the model: the running episodes, random generators and collection state (plain JSON data),
+        #: so that ``learn(reset_num_timesteps=False)`` after ``load`` continues exactly where the save was made.
+        self._resume_state: dict[str, Any] | None = None
+        self._step_stored_early = False  # the step in flight was stored before the callbacks ran
+        self._callback_locals: dict[str, Any] | None = None  # collect_rollouts' locals while the callbacks run
+        self._rollout_resume: dict[str, Any] | None = None  # the interrupted rollout, finished by collect_rollouts
         if _init_setup_model:
             self._setup_model()
 
@@ -327,11 +337,65 @@ class ADRQN(DQN):
         dones: np.ndarray,
         infos: list[dict[str, Any]],
     ) -> None:
+        if self._step_stored_early:  # already stored, before the callbacks of this step (see _StoreStepFirst)
+            self._step_stored_early = False
+            return
         if self.stored_state and self._acting_state_in is not None:
             self.replay_buffer.set_acting_states(self._acting_state_in)
         super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
         # The next action is chosen from a fresh state in the envs that just auto-reset.
         self._last_episode_starts = np.asarray(dones, dtype=bool)
+
+    def _update_info_buffer(self, infos: list[dict[str, Any]], dones: np.ndarray | None = None) -> None:
+        if not self._step_stored_early:
+            super()._update_info_buffer(infos, dones)
+
+    def _store_step_early(self, step_locals: dict[str, Any]) -> None:
+        """
+        Store the step in flight before the callbacks see it (SB3 stores it after them), so that a checkpoint saved
+        by a callback holds that step: its transition in the buffer, its next observation as ``_last_obs``.
+        """
+        infos, dones = step_locals["infos"], step_locals["dones"]
+        self._update_info_buffer(infos, dones)
+        self._store_transition(
+            step_locals["replay_buffer"], step_locals["buffer_actions"], step_locals["new_obs"], step_locals["rewards"],
+            dones, infos,
+        )
+        self._step_stored_early = True
+
+    def _init_callback(self, callback: MaybeCallback, progress_bar: bool = False) -> BaseCallback:
+        wrapper = _StoreStepFirst(super()._init_callback(callback, progress_bar))
+        wrapper.init_callback(self)
+        return wrapper
+
+    def collect_rollouts(  # type: ignore[override]
+        self,
+        env: VecEnv,
+        callback: BaseCallback,
+        train_freq: TrainFreq,
+        replay_buffer: ReplayBuffer,
+        action_noise: ActionNoise | None = None,
+        learning_starts: int = 0,
+        log_interval: int | None = None,
+    ) -> RolloutReturn:
+        """SB3's ``collect_rollouts``; after a resume from a mid-rollout checkpoint, the first call finishes that rollout."""
+        self._step_stored_early = False
+        pending, self._rollout_resume = self._rollout_resume, None
+        if pending is None:
+            return super().collect_rollouts(
+                env, callback, train_freq, replay_buffer, action_noise, learning_starts, log_interval
+            )
+        steps_before = pending["collected_steps"] * env.num_envs
+        episodes_before = pending["collected_episodes"] + pending["episodes_ended"]
+        done_before = pending["collected_steps"] if train_freq.unit == TrainFrequencyUnit.STEP else episodes_before
+        remaining = train_freq.frequency - done_before
+        if remaining <= 0:  # the checkpoint was taken on the last step of a rollout: train next
+            return RolloutReturn(steps_before, episodes_before, continue_training=True)
+        rollout = super().collect_rollouts(
+            env, callback, TrainFreq(remaining, train_freq.unit), replay_buffer, action_noise, learning_starts, log_interval
+        )
+        return RolloutReturn(rollout.episode_timesteps + steps_before, rollout.n_episodes + episodes_before,
+                             rollout.continue_training)
 
     def _setup_learn(
         self,
@@ -341,13 +405,26 @@ class ADRQN(DQN):
         tb_log_name: str = "run",
         progress_bar: bool = False,
     ) -> Any:
+        self._step_stored_early, self._rollout_resume = False, None
+        resumed = None
+        if not reset_num_timesteps and self._last_obs is None and self._resume_state is not None:
+            resumed = self._restore_resume_state(self._resume_state)
+        self._resume_state = None
         envs_reset = reset_num_timesteps or self._last_obs is None
         result = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
         assert self.env is not None
         if not reset_num_timesteps:
-            # A checkpoint saved by a callback is written before the step in flight is counted in ``_n_calls``:
-            # re-derive the target-update phase from the step count so that a resumed run keeps the same phase.
+            # The target-update phase follows from the step count (``_n_calls`` is not always current in a checkpoint).
             self._n_calls = self.num_timesteps // self.env.num_envs
+        pending = resumed.get("pending_step") if resumed else None
+        if pending is not None:
+            # The checkpoint was saved by a callback in the middle of a step: finish that step as SB3 would have
+            # (episode count, progress, target update, exploration rate), then its rollout (collect_rollouts).
+            self._episode_num += pending["episodes_ended"]
+            self._update_current_progress_remaining(self.num_timesteps, self._total_timesteps)
+            self._n_calls -= 1
+            self._on_step()
+            self._rollout_resume = pending
         if envs_reset:
             # The running episodes were cut by env.reset(): close them so no window joins them to the new ones.
             self.replay_buffer.truncate_last_trajectory()
@@ -356,6 +433,73 @@ class ADRQN(DQN):
             zeros = np.zeros(shape, dtype=np.float32)
             self._last_lstm_states = (zeros, zeros.copy())
         return result
+
+    def save(self, path: Any, exclude: list[str] | None = None, include: list[str] | None = None) -> None:
+        """
+        SB3's ``save``; the file also holds, as plain JSON data, what an exact resume needs: the envs' running
+        episodes (when every layer of the env supports it, see :mod:`sb3_adrqn.common.env_state`), the global random
+        generators, the last observation and LSTM state, and the bookkeeping of a step saved from a callback.
+        """
+        live = self._last_obs is not None
+        if live:  # else keep a loaded, not yet used, resume state
+            self._resume_state = self._capture_resume_state()
+        try:
+            super().save(path, exclude, include)
+        finally:
+            if live:
+                self._resume_state = None
+
+    def _capture_resume_state(self) -> dict[str, Any] | None:
+        if self.env is None:
+            return None
+        try:
+            envs = env_state.get_vec_env_state(self.env)
+        except env_state.EnvStateUnsupported as exc:
+            return {"unsupported": str(exc)}
+        pending = None
+        if self._callback_locals is not None:
+            step_locals = self._callback_locals
+            pending = dict(
+                collected_steps=int(step_locals["num_collected_steps"]),
+                collected_episodes=int(step_locals["num_collected_episodes"]),
+                episodes_ended=int(np.sum(step_locals["dones"])),
+            )
+        space_rng = self.action_space._np_random  # type: ignore[union-attr]
+        return dict(
+            num_timesteps=int(self.num_timesteps),
+            env=envs,
+            rng=env_state.get_rng_states(),
+            action_space_rng=None if space_rng is None else env_state.encode(space_rng),
+            last_obs=env_state.encode(self._last_obs),
+            last_episode_starts=env_state.encode(self._last_episode_starts),
+            lstm_states=env_state.encode(self._last_lstm_states),
+            pending_step=pending,
+        )
+
+    def _restore_resume_state(self, state: dict[str, Any]) -> dict[str, Any] | None:
+        """Put the envs, generators and collection state back as saved; warn and do nothing when impossible."""
+        reason = state.get("unsupported")
+        if reason is None and state.get("num_timesteps") != self.num_timesteps:
+            reason = f"it was saved at step {state.get('num_timesteps')}, the model is at step {self.num_timesteps}"
+        if reason is None:
+            try:
+                assert self.env is not None
+                env_state.set_vec_env_state(self.env, state["env"])
+            except env_state.EnvStateUnsupported as exc:
+                reason = str(exc)
+        if reason is not None:
+            warnings.warn(
+                f"The saved env state cannot be restored ({reason}): the envs are reset, so the resumed run restarts "
+                "its episodes and will not match an uninterrupted run exactly."
+            )
+            return None
+        env_state.set_rng_states(state["rng"])
+        if state["action_space_rng"] is not None:
+            self.action_space._np_random = env_state.decode(state["action_space_rng"])  # type: ignore[union-attr]
+        self._last_obs = env_state.decode(state["last_obs"])
+        self._last_episode_starts = env_state.decode(state["last_episode_starts"])
+        self._last_lstm_states = env_state.decode(state["lstm_states"])
+        return state
 
     @classmethod
     def load(cls, path: Any, *args: Any, **kwargs: Any) -> Any:  # type: ignore[override]
@@ -489,7 +633,46 @@ class ADRQN(DQN):
         )
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "_last_lstm_states", "_acting_state_in", "_warned_small_buffer"]
+        return [
+            *super()._excluded_save_params(), "_last_lstm_states", "_acting_state_in", "_warned_small_buffer",
+            "_step_stored_early", "_callback_locals", "_rollout_resume",
+        ]
+
+
+class _StoreStepFirst(BaseCallback):
+    """
+    Wraps the callbacks of ``learn``: at each step it first stores the step in flight (see
+    :meth:`ADRQN._store_step_early`), then runs them, so that a checkpoint they save is consistent.
+    """
+
+    model: "ADRQN"
+
+    def __init__(self, callback: BaseCallback) -> None:
+        super().__init__()
+        self.callback = callback
+
+    def _on_training_start(self) -> None:
+        self.callback.on_training_start(self.locals, self.globals)
+
+    def _on_rollout_start(self) -> None:
+        self.callback.on_rollout_start()
+
+    def _on_step(self) -> bool:
+        self.model._store_step_early(self.locals)
+        self.model._callback_locals = self.locals
+        try:
+            return self.callback.on_step()
+        finally:
+            self.model._callback_locals = None
+
+    def _on_rollout_end(self) -> None:
+        self.callback.on_rollout_end()
+
+    def _on_training_end(self) -> None:
+        self.callback.on_training_end()
+
+    def update_child_locals(self, locals_: dict[str, Any]) -> None:
+        self.callback.update_locals(locals_)
 
 
 def sequence_priorities(td_errors: th.Tensor, mask: th.Tensor, eta: float) -> th.Tensor:
