@@ -418,7 +418,12 @@ class RecurrentDQNPolicy(BasePolicy):
         return data
 
     def set_training_mode(self, mode: bool) -> None:
-        self.q_net.set_training_mode(mode)
+        """
+        Put the online network in training or evaluation mode. ``nn.Module.train`` walks every submodule, and SB3 calls
+        this at every rollout and every ``predict``: it is skipped when every module is already in that mode.
+        """
+        if self.training != mode or any(module.training != mode for module in self.q_net.modules()):
+            self.q_net.set_training_mode(mode)
         self.training = mode
 
 
