@@ -39,20 +39,18 @@ def run_one(job):
     import torch as th
 
     th.set_num_threads(1)
-    from sb3_adrqn.experiments import train
+    from sb3_adrqn.experiments import run_name, train
 
     name, env, seed, timesteps, flicker, episodes, out = job
-    done = Path(out) / "ablation.json"
+    done = Path(out) / run_name("adrqn", env, flicker, seed) / "results.json"  # written by train()
     if done.exists():
         cached = json.loads(done.read_text())
-        if cached["timesteps"] == timesteps and cached["seed"] == seed and cached["env"] == env:
-            return cached
+        if cached["timesteps"] == timesteps and cached["eval_episodes"] == episodes:
+            return {**cached, "config": name}
     hyperparams, prev_reward = CONFIGS[name]
     result = train(algo="adrqn", env=env, flicker=flicker, timesteps=timesteps, seed=seed, eval_episodes=episodes,
                    output=out, progress_bar=False, device="cpu", hyperparams=hyperparams, prev_reward=prev_reward)
-    result["config"] = name
-    done.write_text(json.dumps(result, indent=2))
-    return result
+    return {**result, "config": name}
 
 
 def main():
@@ -95,8 +93,9 @@ def main():
         "option switched on alone, and all of them together (`R2D2-style`: double_q, dueling, n_steps=3, burn_in=5, "
         "stored_state, prioritized, prev_reward). Score: mean of "
         f"{args.episodes} greedy test episodes on separately seeded envs, per seed. {args.workers} runs in parallel on "
-        f"{mp.cpu_count()} CPU cores, one torch thread each; {minutes:.0f} minutes for this invocation (runs reused from "
-        f"an earlier invocation count 0). Date: {time.strftime('%Y-%m-%d')}.\n\n"
+        f"{mp.cpu_count()} CPU cores, one torch thread each; {sum(r['train_seconds'] for r in results) / 60:.0f} training "
+        f"minutes in all ({minutes:.0f} minutes of wall time for this invocation, which reuses finished runs). "
+        f"Date: {time.strftime('%Y-%m-%d')}.\n\n"
         f"Command:\n\n```bash\n{cmd}\n```\n\n" + "\n".join(lines) + f"\n<!-- /{section_id} -->\n"
     )
     print(section)

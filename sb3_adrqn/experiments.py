@@ -148,20 +148,24 @@ def checkpoint_steps(path: Path) -> int:
     return int(match.group(1))
 
 
-def _trim_monitor_logs(monitor_dir: Path, steps_per_env: int) -> None:
-    """Drop the Monitor rows of episodes that ended after ``steps_per_env`` steps of their env (written after the
-    checkpoint a run resumes from, they will be written again)."""
-    for path in monitor_dir.glob("*.monitor.csv"):
+def _resume_monitor_logs(monitor_dir: Path, checkpoint_time: float, venv: VecEnv) -> None:
+    """
+    Prepare a resumed run's Monitor logs: drop the rows of episodes that ended after the checkpoint was written (the
+    resumed run plays them again), and give each env's Monitor the ``t_start`` of its file, so that the appended rows
+    keep one time axis.
+    """
+    for rank in range(venv.num_envs):
+        path = monitor_dir / f"{rank}.monitor.csv"
+        if not path.exists():
+            continue
         lines = path.read_text().splitlines(keepends=True)
         header, rows = lines[:2], lines[2:]
-        keep, steps = [], 0
-        for row in rows:
-            steps += int(row.split(",")[1])
-            if steps > steps_per_env:
-                break
-            keep.append(row)
+        t_start = float(json.loads(header[0][1:])["t_start"])
+        column = header[1].strip().split(",").index("t")
+        keep = [row for row in rows if t_start + float(row.split(",")[column]) <= checkpoint_time]
         if len(keep) < len(rows):
             path.write_text("".join(header + keep))
+        venv.env_method("set_wrapper_attr", "t_start", t_start, indices=[rank])
 
 
 def _restore_evaluations(callback: EvalCallback, path: Path, num_timesteps: int) -> None:
@@ -173,8 +177,11 @@ def _restore_evaluations(callback: EvalCallback, path: Path, num_timesteps: int)
     callback.evaluations_timesteps = [int(t) for t in data["timesteps"][keep]]
     callback.evaluations_results = [list(r) for r in data["results"][keep]]
     callback.evaluations_length = [list(n) for n in data["ep_lengths"][keep]]
+    if "successes" in data:
+        callback.evaluations_successes = [list(x) for x in data["successes"][keep]]
     if callback.evaluations_results:
         callback.best_mean_reward = float(max(np.mean(r) for r in callback.evaluations_results))
+        callback.last_mean_reward = float(np.mean(callback.evaluations_results[-1]))
 
 
 def train(
@@ -213,11 +220,8 @@ def train(
     if prev_reward and not uses_action:
         raise ValueError(f"prev_reward needs an action-using variant (adrqn or ddrqn), got {algo}")
     checkpoint = latest_checkpoint(run_dir) if resume else None
-    monitor_kwargs = None
-    if checkpoint is not None:
-        # Keep the Monitor logs of the steps the checkpoint holds and append to them (not overwrite).
-        _trim_monitor_logs(run_dir / "monitor", checkpoint_steps(checkpoint[0]) // n_envs)
-        monitor_kwargs = dict(override_existing=False)
+    # A resumed run appends to its Monitor logs instead of overwriting them.
+    monitor_kwargs = dict(override_existing=False) if checkpoint is not None else None
     train_env = make_env(env, n_envs=n_envs, flicker=flicker, seed=seed, prev_action=uses_action,
                          prev_reward=prev_reward, monitor_dir=str(run_dir / "monitor"), monitor_kwargs=monitor_kwargs)
     policy, kwargs = default_hyperparams(env)
@@ -229,6 +233,7 @@ def train(
         model = algo_class.load(checkpoint[0], env=train_env, device=device, tensorboard_log=str(run_dir / "tb"))
         if checkpoint[1] is not None:
             model.load_replay_buffer(checkpoint[1])
+        _resume_monitor_logs(run_dir / "monitor", checkpoint[0].stat().st_mtime, train_env)
     else:
         model = algo_class(policy, train_env, seed=seed, device=device, verbose=verbose,
                            tensorboard_log=str(run_dir / "tb"), **kwargs)

@@ -4,7 +4,9 @@
 - ``constant``: TOTAL transitions with a constant ε, result ``constant``;
 - ``first``: TOTAL // 2 transitions with a constant ε, then ``model.zip`` and ``buffer.pkl``;
 - ``second``: load ``model.zip`` and ``buffer.pkl``, learn to TOTAL, result ``second``;
-- ``checkpoint STEPS``: load the checkpoint of STEPS, learn to TOTAL, result ``checkpoint_STEPS``.
+- ``checkpoint STEPS``: load the checkpoint of STEPS, learn to TOTAL, result ``checkpoint_STEPS``;
+- ``twice``: load the checkpoint of 300 (mid-rollout), save again from a callback on the next step (inside the
+  rollout the resume is finishing), learn to TOTAL; then load that second checkpoint, learn to TOTAL, result ``twice``.
 
 A result is ``<name>.npz`` (the weights) and ``<name>.json`` (step, episode, update counts, ε, Monitor episodes).
 """
@@ -73,6 +75,21 @@ def main(mode: str, folder: Path, steps: int = 0) -> None:
             num_timesteps=model.num_timesteps, buffer_size=int(model.replay_buffer.size()))))
         model.learn(TOTAL - model.num_timesteps, reset_num_timesteps=False)
         write_result(model, folder, f"checkpoint_{steps}")
+    elif mode == "twice":
+        from stable_baselines3.common.callbacks import BaseCallback
+
+        class SaveOnFirstStep(BaseCallback):
+            def _on_step(self) -> bool:
+                if self.n_calls == 1:
+                    self.model.save(folder / "again.zip")
+                    self.model.save_replay_buffer(folder / "again.pkl")
+                return True
+
+        model = load(folder / "ck_300_steps.zip", folder / "ck_replay_buffer_300_steps.pkl")
+        model.learn(TOTAL - model.num_timesteps, reset_num_timesteps=False, callback=SaveOnFirstStep())
+        model = load(folder / "again.zip", folder / "again.pkl")
+        assert model.num_timesteps == 302
+        write_result(model.learn(TOTAL - model.num_timesteps, reset_num_timesteps=False), folder, "twice")
     else:
         raise ValueError(f"unknown mode {mode!r}")
 

@@ -61,6 +61,11 @@ def test_checkpoint_callback_resume_continues_exactly(steps, uninterrupted):
     assert_same_run(result(uninterrupted, f"checkpoint_{steps}"), result(uninterrupted, "full"))
 
 
+def test_resuming_a_resumed_run_mid_rollout_continues_exactly(uninterrupted):
+    run_worker("twice", uninterrupted)
+    assert_same_run(result(uninterrupted, "twice"), result(uninterrupted, "full"))
+
+
 def test_unsupported_env_falls_back_to_a_reset_with_a_warning(tmp_path):
     def stacked():
         return VecFrameStack(DummyVecEnv([lambda: gym.make("CartPole-v1")]), 2)  # its frame stack is not saved

@@ -243,9 +243,10 @@ class ADRQN(DQN):
         #: Saved with the model: the running episodes, random generators and collection state (plain JSON data),
         #: so that ``learn(reset_num_timesteps=False)`` after ``load`` continues exactly where the save was made.
         self._resume_state: dict[str, Any] | None = None
-        self._step_stored_early = False  # the step in flight was stored before the callbacks ran
+        self._step_stored_early = False  # the step in flight was stored by a save from a callback
         self._callback_locals: dict[str, Any] | None = None  # collect_rollouts' locals while the callbacks run
         self._rollout_resume: dict[str, Any] | None = None  # the interrupted rollout, finished by collect_rollouts
+        self._rollout_offset = (0, 0)  # (steps, episodes) of the current rollout collected before a resume
         if _init_setup_model:
             self._setup_model()
 
@@ -337,7 +338,7 @@ class ADRQN(DQN):
         dones: np.ndarray,
         infos: list[dict[str, Any]],
     ) -> None:
-        if self._step_stored_early:  # already stored, before the callbacks of this step (see _StoreStepFirst)
+        if self._step_stored_early:  # already stored by a save from a callback of this step (_store_step_early)
             self._step_stored_early = False
             return
         if self.stored_state and self._acting_state_in is not None:
@@ -350,11 +351,15 @@ class ADRQN(DQN):
         if not self._step_stored_early:
             super()._update_info_buffer(infos, dones)
 
-    def _store_step_early(self, step_locals: dict[str, Any]) -> None:
+    def _store_step_early(self) -> None:
         """
-        Store the step in flight before the callbacks see it (SB3 stores it after them), so that a checkpoint saved
-        by a callback holds that step: its transition in the buffer, its next observation as ``_last_obs``.
+        When a callback saves the model or the replay buffer in the middle of a step (SB3 runs the callbacks before it
+        stores the step), store that step first, so that the checkpoint holds it: its transition in the buffer and its
+        next observation as ``_last_obs``. SB3's own calls for that step are then skipped.
         """
+        step_locals = self._callback_locals
+        if step_locals is None or self._step_stored_early:
+            return
         infos, dones = step_locals["infos"], step_locals["dones"]
         self._update_info_buffer(infos, dones)
         self._store_transition(
@@ -364,7 +369,7 @@ class ADRQN(DQN):
         self._step_stored_early = True
 
     def _init_callback(self, callback: MaybeCallback, progress_bar: bool = False) -> BaseCallback:
-        wrapper = _StoreStepFirst(super()._init_callback(callback, progress_bar))
+        wrapper = _TrackStepLocals(super()._init_callback(callback, progress_bar))
         wrapper.init_callback(self)
         return wrapper
 
@@ -385,16 +390,21 @@ class ADRQN(DQN):
             return super().collect_rollouts(
                 env, callback, train_freq, replay_buffer, action_noise, learning_starts, log_interval
             )
-        steps_before = pending["collected_steps"] * env.num_envs
+        steps_before = pending["collected_steps"]
         episodes_before = pending["collected_episodes"] + pending["episodes_ended"]
-        done_before = pending["collected_steps"] if train_freq.unit == TrainFrequencyUnit.STEP else episodes_before
+        done_before = steps_before if train_freq.unit == TrainFrequencyUnit.STEP else episodes_before
         remaining = train_freq.frequency - done_before
         if remaining <= 0:  # the checkpoint was taken on the last step of a rollout: train next
-            return RolloutReturn(steps_before, episodes_before, continue_training=True)
-        rollout = super().collect_rollouts(
-            env, callback, TrainFreq(remaining, train_freq.unit), replay_buffer, action_noise, learning_starts, log_interval
-        )
-        return RolloutReturn(rollout.episode_timesteps + steps_before, rollout.n_episodes + episodes_before,
+            return RolloutReturn(steps_before * env.num_envs, episodes_before, continue_training=True)
+        self._rollout_offset = (steps_before, episodes_before)  # a checkpoint inside counts the whole rollout
+        try:
+            rollout = super().collect_rollouts(
+                env, callback, TrainFreq(remaining, train_freq.unit), replay_buffer, action_noise, learning_starts,
+                log_interval,
+            )
+        finally:
+            self._rollout_offset = (0, 0)
+        return RolloutReturn(rollout.episode_timesteps + steps_before * env.num_envs, rollout.n_episodes + episodes_before,
                              rollout.continue_training)
 
     def _setup_learn(
@@ -405,10 +415,11 @@ class ADRQN(DQN):
         tb_log_name: str = "run",
         progress_bar: bool = False,
     ) -> Any:
-        self._step_stored_early, self._rollout_resume = False, None
+        self._step_stored_early, self._rollout_resume, self._rollout_offset = False, None, (0, 0)
         resumed = None
         if not reset_num_timesteps and self._last_obs is None and self._resume_state is not None:
-            resumed = self._restore_resume_state(self._resume_state)
+            resumed = self._resume_state
+            self._restore_resume_state(resumed)  # or warn and let SB3 reset the envs
         self._resume_state = None
         envs_reset = reset_num_timesteps or self._last_obs is None
         result = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
@@ -416,10 +427,11 @@ class ADRQN(DQN):
         if not reset_num_timesteps:
             # The target-update phase follows from the step count (``_n_calls`` is not always current in a checkpoint).
             self._n_calls = self.num_timesteps // self.env.num_envs
-        pending = resumed.get("pending_step") if resumed else None
+        pending = resumed.get("pending_step") if resumed and resumed.get("num_timesteps") == self.num_timesteps else None
         if pending is not None:
             # The checkpoint was saved by a callback in the middle of a step: finish that step as SB3 would have
             # (episode count, progress, target update, exploration rate), then its rollout (collect_rollouts).
+            # This holds even when the envs could not be restored (they were reset instead).
             self._episode_num += pending["episodes_ended"]
             self._update_current_progress_remaining(self.num_timesteps, self._total_timesteps)
             self._n_calls -= 1
@@ -440,6 +452,7 @@ class ADRQN(DQN):
         episodes (when every layer of the env supports it, see :mod:`sb3_adrqn.common.env_state`), the global random
         generators, the last observation and LSTM state, and the bookkeeping of a step saved from a callback.
         """
+        self._store_step_early()
         live = self._last_obs is not None
         if live:  # else keep a loaded, not yet used, resume state
             self._resume_state = self._capture_resume_state()
@@ -449,35 +462,48 @@ class ADRQN(DQN):
             if live:
                 self._resume_state = None
 
+    def save_replay_buffer(self, path: Any) -> None:
+        """SB3's ``save_replay_buffer`` (a pickle); from a callback, the step in flight is stored first."""
+        self._store_step_early()
+        super().save_replay_buffer(path)
+
     def _capture_resume_state(self) -> dict[str, Any] | None:
         if self.env is None:
             return None
-        try:
-            envs = env_state.get_vec_env_state(self.env)
-        except env_state.EnvStateUnsupported as exc:
-            return {"unsupported": str(exc)}
         pending = None
         if self._callback_locals is not None:
             step_locals = self._callback_locals
+            offset_steps, offset_episodes = self._rollout_offset
             pending = dict(
-                collected_steps=int(step_locals["num_collected_steps"]),
-                collected_episodes=int(step_locals["num_collected_episodes"]),
+                collected_steps=int(step_locals["num_collected_steps"]) + offset_steps,
+                collected_episodes=int(step_locals["num_collected_episodes"]) + offset_episodes,
                 episodes_ended=int(np.sum(step_locals["dones"])),
             )
+        state = dict(num_timesteps=int(self.num_timesteps), pending_step=pending)
+        try:
+            envs = env_state.get_vec_env_state(self.env)
+        except env_state.EnvStateUnsupported as exc:
+            return {**state, "unsupported": str(exc)}
         space_rng = self.action_space._np_random  # type: ignore[union-attr]
-        return dict(
-            num_timesteps=int(self.num_timesteps),
+        state.update(
             env=envs,
             rng=env_state.get_rng_states(),
             action_space_rng=None if space_rng is None else env_state.encode(space_rng),
             last_obs=env_state.encode(self._last_obs),
             last_episode_starts=env_state.encode(self._last_episode_starts),
             lstm_states=env_state.encode(self._last_lstm_states),
-            pending_step=pending,
         )
+        try:  # SB3 would cloudpickle anything that is not JSON: make sure nothing is
+            json.dumps(state)
+        except (TypeError, ValueError) as exc:
+            return {"num_timesteps": state["num_timesteps"], "pending_step": pending, "unsupported": repr(exc)}
+        return state
 
-    def _restore_resume_state(self, state: dict[str, Any]) -> dict[str, Any] | None:
-        """Put the envs, generators and collection state back as saved; warn and do nothing when impossible."""
+    def _restore_resume_state(self, state: dict[str, Any]) -> bool:
+        """
+        Put the envs, generators and collection state back as saved (this replaces the global random generators'
+        state, as the uninterrupted run had it); warn and change nothing when impossible.
+        """
         reason = state.get("unsupported")
         if reason is None and state.get("num_timesteps") != self.num_timesteps:
             reason = f"it was saved at step {state.get('num_timesteps')}, the model is at step {self.num_timesteps}"
@@ -492,14 +518,14 @@ class ADRQN(DQN):
                 f"The saved env state cannot be restored ({reason}): the envs are reset, so the resumed run restarts "
                 "its episodes and will not match an uninterrupted run exactly."
             )
-            return None
+            return False
         env_state.set_rng_states(state["rng"])
         if state["action_space_rng"] is not None:
             self.action_space._np_random = env_state.decode(state["action_space_rng"])  # type: ignore[union-attr]
         self._last_obs = env_state.decode(state["last_obs"])
         self._last_episode_starts = env_state.decode(state["last_episode_starts"])
         self._last_lstm_states = env_state.decode(state["lstm_states"])
-        return state
+        return True
 
     @classmethod
     def load(cls, path: Any, *args: Any, **kwargs: Any) -> Any:  # type: ignore[override]
@@ -590,7 +616,11 @@ class ADRQN(DQN):
                 per_step = F.mse_loss(current_q, target_q, reduction="none")
             if self.prioritized:
                 assert data.weights is not None and data.indices is not None
-                loss = (per_step * mask * data.weights[:, None]).sum() / n_valid
+                # Normalise the weights over the windows that have trained steps: a window whose episode ended in its
+                # burn-in has a near-zero priority and no loss, and must not scale the others down.
+                weights = data.weights * (mask.sum(dim=1) > 0)
+                weights = weights / weights.max().clamp(min=1e-12)
+                loss = (per_step * mask * weights[:, None]).sum() / n_valid
             else:
                 loss = (per_step * mask).sum() / n_valid
 
@@ -635,14 +665,15 @@ class ADRQN(DQN):
     def _excluded_save_params(self) -> list[str]:
         return [
             *super()._excluded_save_params(), "_last_lstm_states", "_acting_state_in", "_warned_small_buffer",
-            "_step_stored_early", "_callback_locals", "_rollout_resume",
+            "_step_stored_early", "_callback_locals", "_rollout_resume", "_rollout_offset",
         ]
 
 
-class _StoreStepFirst(BaseCallback):
+class _TrackStepLocals(BaseCallback):
     """
-    Wraps the callbacks of ``learn``: at each step it first stores the step in flight (see
-    :meth:`ADRQN._store_step_early`), then runs them, so that a checkpoint they save is consistent.
+    Wraps the callbacks of ``learn`` and keeps collect_rollouts' locals on the model while they run, so that a save
+    from a callback can store the step in flight first (see :meth:`ADRQN._store_step_early`) and record where the
+    rollout stands.
     """
 
     model: "ADRQN"
@@ -658,7 +689,6 @@ class _StoreStepFirst(BaseCallback):
         self.callback.on_rollout_start()
 
     def _on_step(self) -> bool:
-        self.model._store_step_early(self.locals)
         self.model._callback_locals = self.locals
         try:
             return self.callback.on_step()
