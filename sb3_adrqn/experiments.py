@@ -111,8 +111,9 @@ def latest_checkpoint(run_dir: Path) -> tuple[Path, Path | None] | None:
     """The newest ``checkpoints/model_<N>_steps.zip`` of a run and its replay buffer, if any."""
     found = []
     for path in (run_dir / "checkpoints").glob("model_*_steps.zip"):
-        if re.fullmatch(r"model_(\d+)_steps\.zip", path.name):
-            found.append((checkpoint_steps(path), path))
+        match = re.fullmatch(r"model_(\d+)_steps\.zip", path.name)
+        if match:
+            found.append((int(match.group(1)), path))
     if not found:
         return None
     steps, path = max(found)
@@ -138,14 +139,6 @@ class SeededEvalCallback(EvalCallback):
         if self.eval_freq > 0 and self.n_calls % self.eval_freq == 0:
             self.eval_env.seed(self.eval_seed)
         return super()._on_step()
-
-
-def checkpoint_steps(path: Path) -> int:
-    """The step count in a ``model_<N>_steps.zip`` checkpoint name."""
-    match = re.fullmatch(r"model_(\d+)_steps\.zip", Path(path).name)
-    if match is None:
-        raise ValueError(f"{path} is not named like a checkpoint (model_<N>_steps.zip)")
-    return int(match.group(1))
 
 
 def _resume_monitor_logs(monitor_dir: Path, checkpoint_time: float, venv: VecEnv) -> None:

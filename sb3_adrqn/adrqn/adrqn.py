@@ -630,8 +630,7 @@ class ADRQN(DQN):
             self.policy.optimizer.step()
             if self.prioritized:
                 # The next sample depends on these priorities: one host copy per update is inherent here.
-                td = (current_q.detach() - target_q).abs()
-                priorities = sequence_priorities(td, mask, self.priority_eta)
+                priorities = sequence_priorities(current_q.detach() - target_q, mask, self.priority_eta)
                 self.replay_buffer.update_priorities(data.indices, priorities.cpu().numpy())  # type: ignore[attr-defined]
             losses.append(loss.detach())
             q_means.append((current_q.detach() * mask).sum() / n_valid)
@@ -709,7 +708,7 @@ def sequence_priorities(td_errors: th.Tensor, mask: th.Tensor, eta: float) -> th
     """
     R2D2's window priority ``η·max_t |δ_t| + (1−η)·mean_t |δ_t|`` over the real steps of each window.
 
-    :param td_errors: Absolute TD errors ``[B, L]``.
+    :param td_errors: TD errors ``[B, L]`` (their absolute values are used).
     :param mask: 1 on the real (trained) steps, ``[B, L]``.
     :param eta: Weight of the max.
     :return: Priorities ``[B]`` (0 for a window without real steps).
