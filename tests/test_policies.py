@@ -4,7 +4,14 @@ import pytest
 import torch as th
 from gymnasium import spaces
 
-from sb3_adrqn.adrqn.policies import CnnLstmPolicy, MlpLstmPolicy, MultiInputLstmPolicy
+from sb3_adrqn.adrqn.policies import (
+    CnnLstmPolicy,
+    MlpLstmPolicy,
+    MultiInputLstmPolicy,
+    _lstm_step,
+    _native_cpu_lstm,
+    _run_lstm,
+)
 from sb3_adrqn.common.torch_layers import PaperCNN
 from sb3_adrqn.wrappers import PrevActionWrapper
 
@@ -169,3 +176,52 @@ def test_prev_reward_feeds_the_action_embedding():
         with th.no_grad():
             q.append(policy.q_net(obs, policy.q_net.initial_state(1), th.zeros(1))[0])
     assert not th.allclose(q[0], q[1])
+
+
+@pytest.mark.parametrize("layers,bias", [(1, True), (2, True), (3, False)])
+def test_acting_step_equals_nn_lstm_exactly(layers, bias):
+    """The one-step path (th.lstm_cell per layer) gives nn.LSTM's outputs bit for bit, so acting is unchanged."""
+    th.manual_seed(layers)
+    lstm = th.nn.LSTM(37, 16, num_layers=layers, bias=bias, batch_first=True)
+    x, h, c = th.randn(5, 1, 37), th.randn(layers, 5, 16), th.randn(layers, 5, 16)
+    with _native_cpu_lstm(x.device):
+        out, (h_ref, c_ref) = lstm(x, (h, c))
+    out_step, (h_step, c_step) = _lstm_step(lstm, x[:, 0], (h, c))
+    assert th.equal(out, out_step) and th.equal(h_ref, h_step) and th.equal(c_ref, c_step)
+    lstm.dropout = 0.5
+    lstm.train()
+    th.manual_seed(0)
+    with _native_cpu_lstm(x.device):
+        expected = lstm(x, (h, c))[0]
+    th.manual_seed(0)
+    assert th.equal(_run_lstm(lstm, x, (h, c))[0], expected)  # dropout between layers in training: nn.LSTM itself
+
+
+@pytest.mark.parametrize("action_input", ["coupled", "decoupled", "none"])
+def test_acting_forward_matches_the_nn_lstm_path(action_input, monkeypatch):
+    policy = make_policy(action_input, n_lstm_layers=2)
+    VEC.seed(3)
+    steps = random_sequence(VEC, n_envs=3, steps=4, rng=None)
+
+    def roll():
+        state, qs = policy.q_net.initial_state(3), []
+        for obs in steps:
+            with th.no_grad():
+                q, state = policy.q_net(policy.obs_to_tensor(obs)[0], state, th.tensor([0.0, 1.0, 0.0]))
+            qs.append(q)
+        return th.stack(qs), state
+
+    fast = roll()
+    monkeypatch.setattr("sb3_adrqn.adrqn.policies._steps_as_cells", lambda lstm: False)
+    slow = roll()
+    assert th.equal(fast[0], slow[0]) and th.equal(fast[1][0], slow[1][0]) and th.equal(fast[1][1], slow[1][1])
+
+
+def test_policy_device_and_training_mode():
+    policy = make_policy()
+    assert policy.device == next(policy.parameters()).device
+    policy.set_training_mode(True)
+    assert all(module.training for module in policy.q_net.modules())
+    policy.set_training_mode(False)
+    assert not any(module.training for module in policy.q_net.modules())
+    assert not any(module.training for module in policy.q_net_target.modules())

@@ -224,9 +224,39 @@ def slice_time(obs: PyTorchObs, start: int, stop: int | None) -> PyTorchObs:
 
 
 def _run_lstm(lstm: nn.LSTM, features: th.Tensor, state: TorchRNNStates | None) -> tuple[th.Tensor, TorchRNNStates]:
+    if features.shape[1] == 1 and state is not None and _steps_as_cells(lstm):
+        return _lstm_step(lstm, features[:, 0], state)
     with _native_cpu_lstm(features.device):
         out, (h, c) = lstm(features, state)
     return out, (h, c)
+
+
+def _steps_as_cells(lstm: nn.LSTM) -> bool:
+    """Whether :func:`_lstm_step` computes exactly what ``lstm`` does for one step (no projection, no direction
+    reversal, no dropout between layers in training)."""
+    return lstm.proj_size == 0 and not lstm.bidirectional and (lstm.dropout == 0 or not lstm.training)
+
+
+def _lstm_step(lstm: nn.LSTM, features: th.Tensor, state: TorchRNNStates) -> tuple[th.Tensor, TorchRNNStates]:
+    """
+    One time step of ``lstm`` (``features`` ``[B, F]``, ``state`` each ``(n_layers, B, H)``) with ``th.lstm_cell``
+    per layer: the same two matrix products and gate arithmetic as PyTorch's native kernel, without the per-call work
+    of ``nn.LSTM`` (weight checks, sequence layout, the kernel switch). This is the acting step; on these shapes it is
+    a third of the LSTM's cost for one env on CPU (docs/benchmarks.md).
+    """
+    h, c = state
+    layer_input, hs, cs = features, [], []
+    for layer in range(lstm.num_layers):
+        bias_ih = getattr(lstm, f"bias_ih_l{layer}") if lstm.bias else None
+        bias_hh = getattr(lstm, f"bias_hh_l{layer}") if lstm.bias else None
+        h_layer, c_layer = th.lstm_cell(
+            layer_input, (h[layer], c[layer]), getattr(lstm, f"weight_ih_l{layer}"), getattr(lstm, f"weight_hh_l{layer}"),
+            bias_ih, bias_hh,
+        )
+        hs.append(h_layer)
+        cs.append(c_layer)
+        layer_input = h_layer
+    return layer_input.unsqueeze(1), (th.stack(hs), th.stack(cs))
 
 
 class RecurrentDQNPolicy(BasePolicy):
@@ -420,11 +450,23 @@ class RecurrentDQNPolicy(BasePolicy):
     def set_training_mode(self, mode: bool) -> None:
         """
         Put the online network in training or evaluation mode. ``nn.Module.train`` walks every submodule, and SB3 calls
-        this at every rollout and every ``predict``: it is skipped when every module is already in that mode.
+        this at every rollout and every ``predict``: the walk is skipped when the policy and its online network are
+        already in that mode (``train``/``eval`` on them set every submodule).
         """
-        if self.training != mode or any(module.training != mode for module in self.q_net.modules()):
+        if self.training != mode or self.q_net.training != mode:
             self.q_net.set_training_mode(mode)
         self.training = mode
+
+    @property
+    def device(self) -> th.device:
+        """
+        The device of the online network's LSTM. SB3's ``BaseModel.device`` walks the module tree to its first
+        parameter, and ``predict`` asks for the device at every step; the policy lives on one device.
+        """
+        q_net = self._modules.get("q_net")
+        if q_net is None:  # while the networks are being built
+            return super().device
+        return q_net.lstm.weight_ih_l0.device
 
 
 MlpLstmPolicy = RecurrentDQNPolicy
