@@ -10,3 +10,21 @@ def write_section(doc: Path, section_id: str, section: str, title: str) -> None:
     pattern = re.compile(f"<!-- {re.escape(section_id)} -->.*?<!-- /{re.escape(section_id)} -->\n", re.S)
     text = pattern.sub(lambda _: section, text) if pattern.search(text) else text + "\n" + section
     doc.write_text(text)
+
+
+def read_section(doc: Path, section_id: str) -> str | None:
+    """The block between ``<!-- section_id -->`` and ``<!-- /section_id -->`` in ``doc``, or ``None``."""
+    if not doc.exists():
+        return None
+    match = re.search(f"<!-- {re.escape(section_id)} -->(.*?)<!-- /{re.escape(section_id)} -->", doc.read_text(), re.S)
+    return match.group(1) if match else None
+
+
+def table_rows(section: str | None) -> dict[str, str]:
+    """The body rows of the markdown tables in ``section``, by their first cell."""
+    rows = {}
+    for line in (section or "").splitlines():
+        cells = [cell.strip() for cell in line.strip().strip("|").split("|")]
+        if line.startswith("| ") and cells and not set(cells[0]) <= {"-"}:
+            rows[cells[0]] = line
+    return rows

@@ -5,7 +5,8 @@
     python benchmarks/ablation.py --env MinAtar/Breakout-v1 --timesteps 30000 --seeds 0 1 2
 
 Runs already finished under ``--output`` (same env, option, seed and steps) are reused, so an interrupted study
-continues where it stopped.
+continues where it stopped. With ``--configs`` naming some options only, those rows are rerun and the other rows of
+the table already in docs/results.md are kept (for options whose code did not change), and the text says which.
 """
 
 import argparse
@@ -15,7 +16,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from _report import write_section  # benchmarks/ is on sys.path when run as a script
+from _report import read_section, table_rows, write_section  # benchmarks/ is on sys.path when run as a script
 
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "docs" / "results.md"
@@ -76,17 +77,35 @@ def main():
     minutes = (time.time() - start) / 60
 
     by_name = {name: [r for r in results if r["config"] == name] for name in args.configs}
-    base = np.mean([r["mean_reward"] for r in by_name["paper"]]) if "paper" in by_name else None
+    section_id = f"ablation-{tag}"
+    # Rows of options not rerun now come from the table already written (same env, steps and seeds).
+    kept = {} if set(args.configs) == set(CONFIGS) else table_rows(read_section(RESULTS, section_id))
+    kept = {name: row for name, row in kept.items() if name in CONFIGS and name not in args.configs}
+    if "paper" in by_name:
+        base = float(np.mean([r["mean_reward"] for r in by_name["paper"]]))
+    elif "paper" in kept:
+        base = float(kept["paper"].split("|")[3].split("±")[0])
+    else:
+        base = None
     lines = ["| option | per-seed test score | mean ± std over seeds | Δ mean vs paper | train min / run |",
              "|---|---|---|---|---|"]
-    for name, runs in by_name.items():
+    for name in CONFIGS:
+        if name in kept:
+            lines.append(kept[name])
+            continue
+        if name not in by_name:
+            continue
+        runs = by_name[name]
         scores = np.array([r["mean_reward"] for r in runs])
         delta = "" if base is None or name == "paper" else f"{scores.mean() - base:+.1f}"
         lines.append(f"| {name} | " + ", ".join(f"{s:.1f}" for s in scores) + f" | {scores.mean():.1f} ± {scores.std():.1f} "
                      f"| {delta} | {np.mean([r['train_seconds'] for r in runs]) / 60:.1f} |")
     cmd = (f"python benchmarks/ablation.py --env {args.env} --timesteps {args.timesteps} --seeds "
            + " ".join(map(str, args.seeds)) + f" --flicker {args.flicker:g} --episodes {args.episodes}")
-    section_id = f"ablation-{tag}"
+    if kept:
+        cmd += " --configs " + " ".join(args.configs)
+    rerun = (f" This invocation reran {', '.join(f'`{name}`' for name in args.configs)}; the other rows are kept from "
+             "the earlier full run of this table." if kept else "")
     section = (
         f"<!-- {section_id} -->\n## Ablation on {args.env}, flicker {args.flicker:g}: the R2D2-style options\n\n"
         f"ADRQN with the `sb3-adrqn train` defaults for this env ({args.timesteps} steps, seeds {args.seeds}), each "
@@ -95,7 +114,7 @@ def main():
         f"{args.episodes} greedy test episodes on separately seeded envs, per seed. {args.workers} runs in parallel on "
         f"{mp.cpu_count()} CPU cores, one torch thread each; {sum(r['train_seconds'] for r in results) / 60:.0f} training "
         f"minutes in all ({minutes:.0f} minutes of wall time for this invocation, which reuses finished runs). "
-        f"Date: {time.strftime('%Y-%m-%d')}.\n\n"
+        f"Date: {time.strftime('%Y-%m-%d')}.{rerun}\n\n"
         f"Command:\n\n```bash\n{cmd}\n```\n\n" + "\n".join(lines) + f"\n<!-- /{section_id} -->\n"
     )
     print(section)

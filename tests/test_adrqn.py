@@ -242,6 +242,26 @@ def test_burn_in_training():
     assert model._n_updates > 0 and np.isfinite(model.logger.name_to_value.get("train/loss", 0.0))
     with pytest.raises(ValueError, match="burn_in"):
         ADRQN("MlpLstmPolicy", env, burn_in=-1)
+    assert model.replay_buffer.burn_in == 4
+    data = model.replay_buffer.sample(64)
+    assert (data.mask[:, 4] == 1).all()  # every window trains at least its first step
+    assert (data.burn_in_lengths < 4).any()  # episode starts are trained starts too (front-padded burn-in)
+
+
+def test_burn_in_buffer_checks_and_upgrade(tmp_path):
+    env = make_flicker_env("CartPole-v1", seed=0)
+    model = ADRQN("MlpLstmPolicy", env, policy_kwargs=SMALL, sequence_length=5, burn_in=3, **FAST)
+    model.learn(100)
+    model.save_replay_buffer(tmp_path / "buffer.pkl")
+    other = ADRQN("MlpLstmPolicy", env, policy_kwargs=SMALL, sequence_length=6, burn_in=2, **FAST)
+    with pytest.raises(ValueError, match="burn_in is 3 in the file but 2"):  # same window length, other burn-in
+        other.load_replay_buffer(tmp_path / "buffer.pkl")
+    del model.replay_buffer.burn_in  # a buffer pickled before buffers knew their burn-in
+    model.save_replay_buffer(tmp_path / "old.pkl")
+    model.load_replay_buffer(tmp_path / "old.pkl")
+    assert model.replay_buffer.burn_in == 3
+    with pytest.raises(ValueError, match="burn_in"):
+        ADRQN("MlpLstmPolicy", env, burn_in=2, replay_buffer_kwargs=dict(burn_in=1))
 
 
 def test_n_step_targets_by_hand():

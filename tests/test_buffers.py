@@ -91,6 +91,94 @@ def test_windows_never_mix_episodes_or_envs(n_envs, per_env, steps, seq_len, see
     check_windows(samples, seq_len, heads)
 
 
+def check_burn_in(samples, burn_in, seq_len, heads, buffer):
+    """Windows with burn-in: the trained part is a valid window (check_windows); before it come the real burn-in steps
+    of the same episode and env, consecutive up to the step before the start, after front padding of zeros. There are
+    min(burn_in, steps of the episode before the start) of them, fewer only where older steps were overwritten."""
+    obs = samples.observations.numpy()
+    mask = samples.mask.numpy().astype(bool)
+    lengths = samples.burn_in_lengths.numpy()
+    assert samples.burn_in_lengths.device.type == "cpu" and samples.burn_in_lengths.dtype == th.int64
+    trained = samples._replace(
+        observations=samples.observations[:, burn_in:], actions=samples.actions[:, burn_in:],
+        rewards=samples.rewards[:, burn_in:], dones=samples.dones[:, burn_in:], mask=samples.mask[:, burn_in:],
+    )
+    check_windows(trained, seq_len, heads)
+    # What the buffer still holds, without the write head (its slot is the next observation of the newest step).
+    kept = np.delete(buffer.observations, buffer.pos, axis=0) if buffer.full else buffer.observations[: buffer.pos]
+    stored = {tuple(o) for o in kept.reshape(-1, 4)[:, :3].tolist()}
+    for b in range(obs.shape[0]):
+        n = int(lengths[b])
+        np.testing.assert_array_equal(mask[b, :burn_in], [False] * (burn_in - n) + [True] * n)
+        env, ep, start = obs[b, burn_in, :3]
+        for j in range(1, n + 1):
+            np.testing.assert_array_equal(obs[b, burn_in - j], [env, ep, start - j, 0])
+            assert samples.rewards[b, burn_in - j] == 100 * ep + start - j
+        assert not obs[b, : burn_in - n].any() and not samples.rewards[b, : burn_in - n].any()
+        assert not samples.dones[b, :burn_in].any()  # no episode ends inside the burn-in
+        if n < min(burn_in, start):
+            assert (env, ep, start - n - 1) not in stored  # cut only where the older step is gone
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    n_envs=st.integers(1, 3),
+    per_env=st.integers(12, 40),
+    steps=st.integers(1, 200),
+    seq_len=st.integers(1, 6),
+    burn_in=st.integers(1, 5),
+    seed=st.integers(0, 2**16),
+)
+def test_burn_in_windows_are_front_padded_inside_their_episode(n_envs, per_env, steps, seq_len, burn_in, seed):
+    if seq_len + burn_in + 1 > per_env:
+        return
+    rng = np.random.default_rng(seed)
+    np.random.seed(seed)
+    buffer = RecurrentSequenceReplayBuffer(
+        per_env * n_envs, OBS_SPACE, spaces.Discrete(N_ACTIONS), "cpu", n_envs, sequence_length=burn_in + seq_len,
+        burn_in=burn_in,
+    )
+    heads = fill(buffer, n_envs, steps, rng)
+    samples = buffer.sample(64)
+    assert samples.observations.shape == (64, burn_in + seq_len + 1, 4)
+    check_burn_in(samples, burn_in, seq_len, heads, buffer)
+
+
+def test_burn_in_trains_the_first_steps_of_every_episode():
+    rng = np.random.default_rng(7)
+    np.random.seed(7)
+    buffer = RecurrentSequenceReplayBuffer(300, OBS_SPACE, spaces.Discrete(N_ACTIONS), "cpu", 1, sequence_length=7,
+                                           burn_in=4)
+    heads = fill(buffer, 1, 250, rng, max_len=10)
+    samples = buffer.sample(3000)
+    check_burn_in(samples, 4, 3, heads, buffer)
+    first_trained = samples.observations.numpy()[:, 4, 2]
+    lengths = samples.burn_in_lengths.numpy()
+    assert set(first_trained.astype(int).tolist()) >= set(range(10))  # episode steps 0.. are all trained starts
+    np.testing.assert_array_equal(lengths, np.minimum(first_trained, 4))  # nothing overwritten yet
+    assert (samples.mask.numpy()[:, 4] == 1).all()  # every window has a trained step
+
+
+def test_burn_in_stored_state_is_taken_at_the_first_real_step():
+    rng = np.random.default_rng(8)
+    buffer = RecurrentSequenceReplayBuffer(60, OBS_SPACE, spaces.Discrete(N_ACTIONS), "cpu", 1, sequence_length=5,
+                                           burn_in=3, store_lstm_states=True)
+    original_add = buffer.add
+
+    def add(obs, *args):  # the acting state of each step encodes that step's (episode, step)
+        buffer.set_acting_states((obs[None, :, 1:2], obs[None, :, 2:3]))
+        return original_add(obs, *args)
+
+    buffer.add = add
+    fill(buffer, 1, 45, rng, max_len=9)
+    samples = buffer.sample(200)
+    obs = samples.observations.numpy()
+    first = 3 - samples.burn_in_lengths.numpy()
+    rows = np.arange(len(first))
+    np.testing.assert_array_equal(samples.lstm_states[0].numpy()[0, :, 0], obs[rows, first, 1])
+    np.testing.assert_array_equal(samples.lstm_states[1].numpy()[0, :, 0], obs[rows, first, 2])
+
+
 def test_terminal_vs_timeout_and_terminal_observation():
     rng = np.random.default_rng(0)
     np.random.seed(0)
@@ -191,6 +279,9 @@ def test_errors():
         RecurrentSequenceReplayBuffer(40, OBS_SPACE, box, "cpu", 4, sequence_length=10)
     with pytest.raises(ValueError, match="Discrete"):
         RecurrentSequenceReplayBuffer(100, OBS_SPACE, spaces.Box(-1, 1, (2,)), "cpu", 1)
+    for burn_in in (-1, 10):
+        with pytest.raises(ValueError, match="burn_in"):
+            RecurrentSequenceReplayBuffer(100, OBS_SPACE, box, "cpu", 1, sequence_length=10, burn_in=burn_in)
     buffer = RecurrentSequenceReplayBuffer(100, OBS_SPACE, box, "cpu", 1)
     with pytest.raises(ValueError, match="empty"):
         buffer.sample(4)

@@ -225,3 +225,28 @@ def test_policy_device_and_training_mode():
     policy.set_training_mode(False)
     assert not any(module.training for module in policy.q_net.modules())
     assert not any(module.training for module in policy.q_net_target.modules())
+
+
+@pytest.mark.parametrize("action_input", ["coupled", "decoupled", "none"])
+def test_front_padded_burn_in_starts_at_the_first_real_step(action_input):
+    """Window b with n real burn-in steps gets the Q-values of a window that starts at its first real step."""
+    policy = make_policy(action_input, n_lstm_layers=2)
+    VEC.seed(5)
+    steps = random_sequence(VEC, n_envs=4, steps=9, rng=None)
+    obs = {k: th.as_tensor(np.stack([o[k] for o in steps], axis=1)) for k in VEC.spaces}
+    obs["obs"] = obs["obs"].float()
+    lengths = th.tensor([4, 0, 2, 1])
+    start = (th.randn(2, 4, policy.lstm_state_shape[1]), th.randn(2, 4, policy.lstm_state_shape[1]))
+    for state in (None, start):
+        with th.no_grad():
+            q = policy.q_net.q_values_sequence(obs, state, burn_in=4, burn_in_lengths=lengths)
+            assert q.shape == (4, 5, N_ACTIONS)
+            for b, n in enumerate(lengths.tolist()):
+                row = {k: v[b : b + 1, 4 - n :] for k, v in obs.items()}
+                row_state = None if state is None else (state[0][:, b : b + 1], state[1][:, b : b + 1])
+                th.testing.assert_close(q[b : b + 1], policy.q_net.q_values_sequence(row, row_state, burn_in=n))
+            # All real: the same as without lengths.
+            th.testing.assert_close(
+                policy.q_net.q_values_sequence(obs, state, burn_in=4, burn_in_lengths=th.full((4,), 4)),
+                policy.q_net.q_values_sequence(obs, state, burn_in=4),
+            )

@@ -101,7 +101,9 @@ class ADRQN(DQN):
     :param max_grad_norm: The maximum value for the gradient clipping
     :param loss: TD loss, ``"huber"`` (SB3's DQN default) or ``"mse"`` (the paper's squared TD error)
     :param burn_in: R2D2's burn-in: the buffer samples windows of ``burn_in + sequence_length`` steps and the first
-        ``burn_in`` only warm up the LSTM state (no gradient, no loss). 0 (default) is the paper's zero-state start.
+        ``burn_in`` only warm up the LSTM state (no gradient, no loss). The trained steps start anywhere, the first
+        steps of an episode included: burn-in steps before the episode start are skipped (the state starts from zero
+        there). 0 (default) is the paper's zero-state start.
     :param n_steps: n-step returns computed inside each window: ``Σ_k γ^k r_{t+k}`` over up to ``n_steps`` real steps
         of the window (fewer at its end), then ``γ^m`` times the target value unless the episode terminated. 1
         (default) is the paper's one-step target.
@@ -275,8 +277,11 @@ class ADRQN(DQN):
             )
         if self.replay_buffer_kwargs.get("store_lstm_states", self.stored_state) != self.stored_state:
             raise ValueError("replay_buffer_kwargs['store_lstm_states'] contradicts stored_state")
+        if self.replay_buffer_kwargs.get("burn_in", self.burn_in) != self.burn_in:
+            raise ValueError("replay_buffer_kwargs['burn_in'] contradicts burn_in")
         self.replay_buffer_kwargs = {
-            **self.replay_buffer_kwargs, "sequence_length": window, "store_lstm_states": self.stored_state
+            **self.replay_buffer_kwargs, "sequence_length": window, "store_lstm_states": self.stored_state,
+            "burn_in": self.burn_in,
         }
         # SB3's OffPolicyAlgorithm knows ``n_steps`` too (for its NStepReplayBuffer) and would warn that it is ignored
         # with our buffer: our n-step returns are computed inside the windows, in train().
@@ -554,12 +559,15 @@ class ADRQN(DQN):
         if not isinstance(loaded, RecurrentSequenceReplayBuffer):
             problems.append(f"it is a {type(loaded).__name__}, not a RecurrentSequenceReplayBuffer")
         else:
+            if not hasattr(loaded, "burn_in"):  # saved before buffers knew the burn-in: same data, sampled as now
+                loaded.burn_in = self.burn_in
             for name, mine, theirs in (
                 ("observation_space", self.observation_space, loaded.observation_space),
                 ("action_space", self.action_space, loaded.action_space),
                 ("n_envs", self.n_envs, loaded.n_envs),
                 ("sequence_length", self.burn_in + self.sequence_length, loaded.sequence_length),
                 ("store_lstm_states", self.stored_state, getattr(loaded, "store_lstm_states", False)),
+                ("burn_in", self.burn_in, loaded.burn_in),
                 ("prioritized", self.prioritized, isinstance(loaded, PrioritizedSequenceReplayBuffer)),
             ):
                 if mine != theirs:
@@ -588,22 +596,24 @@ class ADRQN(DQN):
             self.logger.record("train/priority_beta", beta)
         for _ in range(gradient_steps):
             data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env, **sample_kwargs)
-            # Steps burn_in .. burn_in + L - 1 are trained; the burn-in steps only warm up the state.
+            # Steps burn_in .. burn_in + L - 1 are trained; the burn-in steps only warm up the state (those before the
+            # episode start are front padding, skipped: data.burn_in_lengths).
             actions, rewards, dones, mask = (x[:, burn_in:] for x in (data.actions, data.rewards, data.dones, data.mask))
             n_valid = mask.sum().clamp(min=1.0)
             start_state = data.lstm_states if self.stored_state else None  # None: the paper's zero state
+            burn = dict(burn_in=burn_in, burn_in_lengths=data.burn_in_lengths)
             if self.double_q:
                 # One online pass over all L + 1 observations serves both the current Q-values (steps 0..L-1, with
                 # gradient) and the choice of the next actions (steps 1..L, detached).
-                online_q = self.q_net.q_values_sequence(data.observations, start_state, burn_in=burn_in)
+                online_q = self.q_net.q_values_sequence(data.observations, start_state, **burn)
                 current_q, next_actions = online_q[:, :length], online_q[:, 1:].detach().argmax(dim=2, keepdim=True)
             else:
                 # The online net needs only the first L observations (the LSTM is causal).
                 current_obs = slice_time(data.observations, 0, burn_in + length)
-                current_q = self.q_net.q_values_sequence(current_obs, start_state, burn_in=burn_in)
+                current_q = self.q_net.q_values_sequence(current_obs, start_state, **burn)
             with th.no_grad():
                 # Q(h_t, a_t, o_{t+1}, ·; θ⁻) for t = 0..L-1: the target net over all L + 1 observations.
-                target_all = self.q_net_target.q_values_sequence(data.observations, start_state, burn_in=burn_in)[:, 1:]
+                target_all = self.q_net_target.q_values_sequence(data.observations, start_state, **burn)[:, 1:]
                 if self.double_q:
                     next_q = th.gather(target_all, dim=2, index=next_actions).squeeze(-1)
                 else:
@@ -615,12 +625,10 @@ class ADRQN(DQN):
             else:
                 per_step = F.mse_loss(current_q, target_q, reduction="none")
             if self.prioritized:
+                # Every window has at least its first trained step, so the buffer's weights (normalised over the
+                # batch) apply as they are.
                 assert data.weights is not None and data.indices is not None
-                # Normalise the weights over the windows that have trained steps: a window whose episode ended in its
-                # burn-in has a near-zero priority and no loss, and must not scale the others down.
-                weights = data.weights * (mask.sum(dim=1) > 0)
-                weights = weights / weights.max().clamp(min=1e-12)
-                loss = (per_step * mask * weights[:, None]).sum() / n_valid
+                loss = (per_step * mask * data.weights[:, None]).sum() / n_valid
             else:
                 loss = (per_step * mask).sum() / n_valid
 

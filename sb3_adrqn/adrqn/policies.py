@@ -16,6 +16,7 @@ from stable_baselines3.common.torch_layers import (
 )
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
+from torch.nn.utils.rnn import pack_padded_sequence
 
 from sb3_adrqn.common.torch_layers import ActionObservationExtractor, PaperCNN
 from sb3_adrqn.common.type_aliases import RNNStates, TorchRNNStates
@@ -101,18 +102,25 @@ class RecurrentQNetwork(BaseModel):
         zeros = th.zeros(self.n_lstm_layers, n_envs, self.state_size, device=self.device)
         return zeros, zeros.clone()
 
-    def _recurrent(self, features: th.Tensor, state: TorchRNNStates | None) -> tuple[th.Tensor, TorchRNNStates]:
-        """Run the LSTM(s) over ``features`` ``[B, T, F]`` from ``state`` (zeros when ``None``)."""
+    def _recurrent(
+        self, features: th.Tensor, state: TorchRNNStates | None, lengths: th.Tensor | None = None
+    ) -> tuple[th.Tensor | None, TorchRNNStates]:
+        """
+        Run the LSTM(s) over ``features`` ``[B, T, F]`` from ``state`` (zeros when ``None``). With ``lengths`` (CPU,
+        ``[B]``, each >= 1) only the first ``lengths[b]`` steps of window ``b`` count: the final state is the one after
+        its last counted step, and no output sequence is returned.
+        """
         if self.action_lstm is None:
-            return _run_lstm(self.lstm, features, state)
+            return _run_lstm(self.lstm, features, state, lengths)
         obs_dim, h = self.features_extractor.obs_features_dim, self.lstm_hidden_size
         obs_state = act_state = None
         if state is not None:
             obs_state = (state[0][..., :h].contiguous(), state[1][..., :h].contiguous())
             act_state = (state[0][..., h:].contiguous(), state[1][..., h:].contiguous())
-        obs_out, (obs_h, obs_c) = _run_lstm(self.lstm, features[..., :obs_dim], obs_state)
-        act_out, (act_h, act_c) = _run_lstm(self.action_lstm, features[..., obs_dim:], act_state)
-        return th.cat([obs_out, act_out], dim=-1), (th.cat([obs_h, act_h], dim=-1), th.cat([obs_c, act_c], dim=-1))
+        obs_out, (obs_h, obs_c) = _run_lstm(self.lstm, features[..., :obs_dim], obs_state, lengths)
+        act_out, (act_h, act_c) = _run_lstm(self.action_lstm, features[..., obs_dim:], act_state, lengths)
+        out = None if obs_out is None or act_out is None else th.cat([obs_out, act_out], dim=-1)
+        return out, (th.cat([obs_h, act_h], dim=-1), th.cat([obs_c, act_c], dim=-1))
 
     def forward(
         self, obs: PyTorchObs, lstm_states: TorchRNNStates, episode_starts: th.Tensor
@@ -129,25 +137,53 @@ class RecurrentQNetwork(BaseModel):
         keep = (1.0 - episode_starts.float()).view(1, -1, 1)
         state = (lstm_states[0] * keep, lstm_states[1] * keep)
         latent, new_state = self._recurrent(features.unsqueeze(1), state)
+        assert latent is not None
         return self.q_net(latent.squeeze(1)), new_state
 
     def q_values_sequence(
-        self, obs: PyTorchObs, lstm_states: TorchRNNStates | None = None, burn_in: int = 0
+        self,
+        obs: PyTorchObs,
+        lstm_states: TorchRNNStates | None = None,
+        burn_in: int = 0,
+        burn_in_lengths: th.Tensor | None = None,
     ) -> th.Tensor:
         """
         Q-values for whole sequences (training), one ``nn.LSTM`` call over all steps.
 
         :param obs: Observations ``[B, T, ...]`` (a dict of such tensors for Dict spaces).
-        :param lstm_states: Initial state, zeros when ``None`` (the paper's random updates).
+        :param lstm_states: Initial state, zeros when ``None`` (the paper's random updates). With front-padded burn-in,
+            the state before each window's first real step.
         :param burn_in: The first ``burn_in`` steps only warm up the state, without gradient, and get no Q-values.
+        :param burn_in_lengths: How many of the burn-in steps of each window are real, ``[B]`` on the CPU: the last
+            ones; the front padding is skipped, so the LSTM starts from ``lstm_states`` at the first real step (a
+            window whose episode starts at its first trained step starts there). ``None``: all are real.
         :return: Q-values ``[B, T - burn_in, n_actions]``.
         """
         if burn_in > 0:
             with th.no_grad():
-                lstm_states = self._recurrent(self._sequence_features(slice_time(obs, 0, burn_in)), lstm_states)[1]
+                lstm_states = self._burn_in(slice_time(obs, 0, burn_in), lstm_states, burn_in_lengths)
             obs = slice_time(obs, burn_in, None)
         latent, _ = self._recurrent(self._sequence_features(obs), lstm_states)
+        assert latent is not None
         return self.q_net(latent)
+
+    def _burn_in(
+        self, obs: PyTorchObs, lstm_states: TorchRNNStates | None, lengths: th.Tensor | None
+    ) -> TorchRNNStates:
+        """The state after the real burn-in steps of each window (the last ``lengths[b]`` of ``obs[b]``)."""
+        features = self._sequence_features(obs)
+        batch, steps = features.shape[:2]
+        if lengths is None or bool((lengths == steps).all()):
+            return self._recurrent(features, lstm_states)[1]
+        if lstm_states is None:
+            lstm_states = self.initial_state(batch)
+        # Packed sequences want the real steps first: rotate each window left by its padding.
+        padding = (steps - lengths).to(features.device)
+        order = (th.arange(steps, device=features.device)[None, :] + padding[:, None]) % steps
+        features = features.gather(1, order[..., None].expand(-1, -1, features.shape[-1]))
+        _, state = self._recurrent(features, lstm_states, lengths.clamp(min=1))
+        started = (lengths > 0).to(features.device).view(1, -1, 1)  # no real burn-in step: keep the given state
+        return th.where(started, state[0], lstm_states[0]), th.where(started, state[1], lstm_states[1])
 
     def _sequence_features(self, obs: PyTorchObs) -> th.Tensor:
         """Features ``[B, T, F]`` of ``[B, T, ...]`` observations, with one extractor pass over all ``B × T``."""
@@ -223,7 +259,15 @@ def slice_time(obs: PyTorchObs, start: int, stop: int | None) -> PyTorchObs:
     return obs[:, start:stop]
 
 
-def _run_lstm(lstm: nn.LSTM, features: th.Tensor, state: TorchRNNStates | None) -> tuple[th.Tensor, TorchRNNStates]:
+def _run_lstm(
+    lstm: nn.LSTM, features: th.Tensor, state: TorchRNNStates | None, lengths: th.Tensor | None = None
+) -> tuple[th.Tensor | None, TorchRNNStates]:
+    """``lstm`` over ``features`` ``[B, T, F]``; with ``lengths``, as a packed sequence (final state only)."""
+    if lengths is not None:
+        packed = pack_padded_sequence(features, lengths, batch_first=True, enforce_sorted=False)
+        with _native_cpu_lstm(features.device):
+            _, (h, c) = lstm(packed, state)
+        return None, (h, c)
     if features.shape[1] == 1 and state is not None and _steps_as_cells(lstm):
         return _lstm_step(lstm, features[:, 0], state)
     with _native_cpu_lstm(features.device):

@@ -65,6 +65,11 @@ class RecurrentSequenceReplayBuffer(ReplayBuffer):
     write head, so a window never mixes two episodes or two envs and never reads data not yet written.
     Time-limit truncations (``info["TimeLimit.truncated"]``) end the window but are bootstrapped, not terminal.
 
+    With ``burn_in = k > 0`` the window also covers the ``k`` steps before its start, ``t - k .. t + L - k - 1`` in
+    all: ``t`` is the first trained step, drawn uniformly as above (so the first steps of every episode are trained
+    too), and the burn-in steps that lie before the episode's first step (or before the oldest stored one) are
+    padding at the front of the window. The valid burn-in steps are the last ``burn_in_lengths`` of the ``k``.
+
     :param buffer_size: Max number of transitions (over all envs).
     :param observation_space: Observation space (``Box`` or ``Dict``, e.g. from ``PrevActionWrapper``).
     :param action_space: Action space (``Discrete``).
@@ -74,7 +79,9 @@ class RecurrentSequenceReplayBuffer(ReplayBuffer):
     :param handle_timeout_termination: Bootstrap through time-limit truncations (SB3's semantics).
     :param sequence_length: Length ``L`` of the sampled windows.
     :param store_lstm_states: Also store the acting-time LSTM state of every step (R2D2's "stored state"), given
-        before each ``add`` with :meth:`set_acting_states`, and return it for each window's start.
+        before each ``add`` with :meth:`set_acting_states`, and return it for each window's first valid step.
+    :param burn_in: How many of the ``sequence_length`` steps of a window come before its first trained step (R2D2's
+        burn-in); they may reach before the episode start, as front padding.
     """
 
     observations: ObsArray  # type: ignore[assignment]
@@ -90,6 +97,7 @@ class RecurrentSequenceReplayBuffer(ReplayBuffer):
         handle_timeout_termination: bool = True,
         sequence_length: int = 10,
         store_lstm_states: bool = False,
+        burn_in: int = 0,
     ) -> None:
         # ReplayBuffer.__init__ would allocate a second copy of the observations (next_observations) and does
         # not support Dict spaces: set up the common fields from BaseBuffer and allocate our own storage.
@@ -110,7 +118,14 @@ class RecurrentSequenceReplayBuffer(ReplayBuffer):
                 f"buffer_size // n_envs = {buffer_size} // {n_envs} = {self.buffer_size} slots, "
                 f"which must be at least sequence_length + 1"
             )
+        burn_in = int(burn_in)
+        if not 0 <= burn_in < sequence_length:
+            raise ValueError(
+                f"burn_in must be >= 0 and leave at least one trained step of the sequence_length={sequence_length}, "
+                f"got {burn_in}"
+            )
         self.sequence_length = sequence_length
+        self.burn_in = burn_in
         self.optimize_memory_usage = optimize_memory_usage
         self.handle_timeout_termination = handle_timeout_termination
 
@@ -310,25 +325,43 @@ class RecurrentSequenceReplayBuffer(ReplayBuffer):
         return self._get_windows(starts, env_indices, env)
 
     def _window_mask(self, starts: np.ndarray, env_indices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Time indices ``[B, L]`` of each window and the mask of its real steps."""
-        offsets = np.arange(self.sequence_length)
-        time_idx = (starts[:, None] + offsets) % self.buffer_size
-        written = (self.pos - starts) % self.buffer_size if self.full else self.pos - starts
-        ends = self.dones[time_idx, env_indices[:, None]] > 0
+        """
+        Time indices ``[B, sequence_length]`` of the windows whose first trained step is ``starts``, and the mask of
+        their real steps: the burn-in steps of the same episode before the start (a suffix of the burn-in part), then
+        the steps from the start up to the episode end or the write head (a prefix of the trained part).
+        """
+        burn_in, size = getattr(self, "burn_in", 0), self.buffer_size  # buffers pickled before burn_in existed: 0
+        offsets = np.arange(self.sequence_length) - burn_in  # relative to the start
+        time_idx = (starts[:, None] + offsets) % size
+        env_col = env_indices[:, None]
+        trained = offsets[burn_in:]
+        written = (self.pos - starts) % size if self.full else self.pos - starts
+        ends = self.dones[time_idx[:, burn_in:], env_col] > 0
         ended_before = (np.cumsum(ends, axis=1) - ends) > 0
-        mask = (offsets[None, :] < written[:, None]) & ~ended_before
-        return time_idx, mask
+        mask_trained = (trained[None, :] < written[:, None]) & ~ended_before
+        if burn_in == 0:
+            return time_idx, mask_trained
+        # Burn-in step at distance m = 1..k before the start: stored (not older than the oldest stored step, which
+        # is the one after the write head once the buffer is full) and no episode end at distances 1..m.
+        stored = (starts - self.pos - 1) % size if self.full else starts
+        distance = np.arange(burn_in, 0, -1)  # the burn-in positions, earliest first
+        back = self.dones[time_idx[:, :burn_in], env_col] > 0  # an episode ended at this step
+        ended_after = np.cumsum(back[:, ::-1], axis=1)[:, ::-1] > 0  # an episode end here or later, before the start
+        mask_burn = (distance[None, :] <= stored[:, None]) & ~ended_after
+        return time_idx, np.concatenate([mask_burn, mask_trained], axis=1)
 
     def _get_windows(
         self, starts: np.ndarray, env_indices: np.ndarray, env: VecNormalize | None = None
     ) -> RecurrentSequenceReplayBufferSamples:
+        burn_in = getattr(self, "burn_in", 0)
         batch_size, seq_len = starts.shape[0], self.sequence_length
         time_idx, mask = self._window_mask(starts, env_indices)
         env_col = env_indices[:, None]
         rows = np.arange(batch_size)
-        last = mask.sum(axis=1) - 1  # index of the last real step (>= 0: the start itself is always real)
+        burn_in_lengths = mask[:, :burn_in].sum(axis=1)
+        last = burn_in + mask[:, burn_in:].sum(axis=1) - 1  # the last real step (the start itself is always real)
         last_t = time_idx[rows, last]
-        obs_time_idx = (starts[:, None] + np.arange(seq_len + 1)) % self.buffer_size
+        obs_time_idx = (starts[:, None] + np.arange(seq_len + 1) - burn_in) % self.buffer_size
         # Observation positions used: the real steps and the next observation of the last one.
         obs_mask = np.concatenate([mask, np.zeros((batch_size, 1), dtype=bool)], axis=1)
         obs_mask[rows, last + 1] = True
@@ -350,9 +383,10 @@ class RecurrentSequenceReplayBuffer(ReplayBuffer):
         dones = np.where(mask, dones, 0.0)
         lstm_states = None
         if self.store_lstm_states and self.hidden_states is not None:
-            # (B, n_layers, hidden) -> (n_layers, B, hidden), the layout nn.LSTM takes
+            # At each window's first real step; (B, n_layers, hidden) -> (n_layers, B, hidden), the layout nn.LSTM takes
+            first = (starts - burn_in_lengths) % self.buffer_size
             lstm_states = tuple(
-                self.to_torch(np.ascontiguousarray(np.swapaxes(arr[starts, env_indices], 0, 1)))
+                self.to_torch(np.ascontiguousarray(np.swapaxes(arr[first, env_indices], 0, 1)))
                 for arr in (self.hidden_states, self.cell_states)
             )
         return RecurrentSequenceReplayBufferSamples(
@@ -362,6 +396,7 @@ class RecurrentSequenceReplayBuffer(ReplayBuffer):
             dones=self.to_torch(dones.astype(np.float32), copy=False),
             mask=self.to_torch(mask.astype(np.float32), copy=False),
             lstm_states=lstm_states,  # type: ignore[arg-type]
+            burn_in_lengths=th.as_tensor(burn_in_lengths, dtype=th.int64) if burn_in else None,
         )
 
 

@@ -24,12 +24,16 @@ class RecurrentSequenceReplayBufferSamples(NamedTuple):
     :param actions: Actions ``a_t`` taken, ``[B, L]`` (long).
     :param rewards: Rewards ``r_t``, ``[B, L]``.
     :param dones: 1 where step ``t`` is terminal (not bootstrapped; time-limit truncations are 0), ``[B, L]``.
-    :param mask: 1 for real steps of the window, 0 for padding after the episode end or the write head, ``[B, L]``.
-    :param lstm_states: With ``store_lstm_states``: the acting-time ``(h, c)`` at each window's start (the state the
-        agent had before its first observation), each ``(n_layers, B, hidden)``; else ``None``.
+    :param mask: 1 for real steps of the window, 0 for padding after the episode end or the write head, ``[B, L]``;
+        with burn-in also 0 for the burn-in steps before the episode start (front padding).
+    :param lstm_states: With ``store_lstm_states``: the acting-time ``(h, c)`` at each window's first real step (the
+        state the agent had before that observation), each ``(n_layers, B, hidden)``; else ``None``.
     :param weights: With prioritised replay: the importance-sampling weight of each window, ``[B]``; else ``None``.
     :param indices: With prioritised replay: the flat ``t * n_envs + env`` index of each window's start, ``[B]``, to
         give back to ``update_priorities``; else ``None``.
+    :param burn_in_lengths: With burn-in: how many of the burn-in steps before each window's first trained step are
+        real (the last ones; the rest is front padding), a CPU ``int64`` tensor ``[B]`` (packed sequences take their
+        lengths on the CPU); else ``None``.
     """
 
     observations: th.Tensor | TensorDict
@@ -40,3 +44,4 @@ class RecurrentSequenceReplayBufferSamples(NamedTuple):
     lstm_states: tuple[th.Tensor, th.Tensor] | None = None
     weights: th.Tensor | None = None
     indices: np.ndarray | None = None
+    burn_in_lengths: th.Tensor | None = None
