@@ -178,35 +178,46 @@ def update_macs(seq_len, batch):
     return adrqn, dqn
 
 
-def collection_speed(n_steps, n_envs):
-    """Acting-loop steps/s: policy forward with state, ε-greedy, buffer add, no gradient update."""
-    results = {}
-    env = make_flicker_atari_env("PongNoFrameskip-v4", n_envs=n_envs, seed=0)
-    model = adrqn_model(env, buffer_size=max(20_000, 2 * n_steps), learning_starts=0, gradient_steps=0, train_freq=1)
-    start = time.perf_counter()
-    model.learn(n_steps)
-    results["adrqn"] = model.num_timesteps / (time.perf_counter() - start)
-    del model
-    env = VecFrameStack(make_atari_env("PongNoFrameskip-v4", n_envs=n_envs, seed=0), n_stack=4)
-    model = DQN("CnnPolicy", env, buffer_size=max(20_000, 2 * n_steps), learning_starts=0, gradient_steps=0,
-                train_freq=1, device="cpu", seed=0)
-    start = time.perf_counter()
-    model.learn(n_steps)
-    results["dqn"] = model.num_timesteps / (time.perf_counter() - start)
-    del model
-    env = make_flicker_atari_env("PongNoFrameskip-v4", n_envs=n_envs, seed=0)
-    env.reset()
+def collection_speed(n_steps, n_envs, rounds=5):
+    """
+    Acting-loop steps/s: policy forward with state, ε-greedy, buffer add, no gradient update. ADRQN, DQN and the
+    random-action floor take turns in ``rounds`` chunks of ``n_steps / rounds`` steps (the models continue where they
+    were), and each reports its median chunk, so that a slow spell of the machine hits all three alike.
+    """
+    adrqn_env = make_flicker_atari_env("PongNoFrameskip-v4", n_envs=n_envs, seed=0)
+    adrqn = adrqn_model(adrqn_env, buffer_size=max(20_000, 2 * n_steps), learning_starts=0, gradient_steps=0,
+                        train_freq=1)
+    dqn_env = VecFrameStack(make_atari_env("PongNoFrameskip-v4", n_envs=n_envs, seed=0), n_stack=4)
+    dqn = DQN("CnnPolicy", dqn_env, buffer_size=max(20_000, 2 * n_steps), learning_starts=0, gradient_steps=0,
+              train_freq=1, device="cpu", seed=0)
+    floor_env = make_flicker_atari_env("PongNoFrameskip-v4", n_envs=n_envs, seed=0)
+    floor_env.reset()
     rng = np.random.default_rng(0)
-    start = time.perf_counter()
-    for _ in range(n_steps // n_envs):
-        env.step(rng.integers(0, N_ACTIONS, size=n_envs))
-    results["floor"] = (n_steps // n_envs) * n_envs / (time.perf_counter() - start)
+    chunk = max(n_envs, n_steps // rounds)
+
+    def floor(steps):
+        for _ in range(steps // n_envs):
+            floor_env.step(rng.integers(0, N_ACTIONS, size=n_envs))
+
+    for model in (adrqn, dqn):  # first calls (env reset, allocations) outside the timing
+        model.learn(2 * n_envs)
+    runs = {
+        "adrqn": lambda: adrqn.learn(chunk, reset_num_timesteps=False),
+        "dqn": lambda: dqn.learn(chunk, reset_num_timesteps=False),
+        "floor": lambda: floor(chunk),
+    }
+    results = {name: [] for name in runs}
+    for _ in range(rounds):
+        for name, run in runs.items():
+            start = time.perf_counter()
+            run()
+            results[name].append((chunk // n_envs) * n_envs / (time.perf_counter() - start))
     gc.collect()
-    return results
+    return {name: float(np.median(values)) for name, values in results.items()}
 
 
 def acting_network_cost(repeats=200):
-    """Median ms of the network part of one acting step (``policy.predict`` for one env), ADRQN and DQN."""
+    """Median ms of the network part of one acting step (``policy.predict`` for one env), ADRQN and DQN in turns."""
     env = make_flicker_atari_env("PongNoFrameskip-v4", n_envs=1, seed=0)
     model = adrqn_model(env)
     obs = env.reset()
@@ -220,7 +231,8 @@ def acting_network_cost(repeats=200):
     dqn_env = VecFrameStack(make_atari_env("PongNoFrameskip-v4", n_envs=1, seed=0), n_stack=4)
     dqn = DQN("CnnPolicy", dqn_env, buffer_size=1_000, device="cpu", seed=0)
     dqn_obs = dqn_env.reset()
-    return timeit(adrqn_step, repeats) * 1e3, timeit(lambda: dqn.policy.predict(dqn_obs), repeats) * 1e3
+    adrqn_s, dqn_s = time_pair(adrqn_step, lambda: dqn.policy.predict(dqn_obs), repeats)
+    return adrqn_s * 1e3, dqn_s * 1e3
 
 
 def training_speed(n_steps):
@@ -288,7 +300,7 @@ def main():
             f"multiply-add ratio (inherent cost): {adrqn_macs / dqn_macs:.1f}×.", ""]
 
     # 2. Collection speed
-    n_collect = 300 if quick else 3_000
+    n_collect = 300 if quick else 4_000
     speeds = collection_speed(n_collect, 1)
     train_steps = 40 if quick else 400
     adrqn_train, dqn_train = training_speed(train_steps)
