@@ -97,3 +97,35 @@ def test_env_state_round_trip_and_mismatch():
         env_state.set_vec_env_state(make_flicker_env("CartPole-v1", n_envs=3), state)
     with pytest.raises(env_state.EnvStateUnsupported, match="built of"):
         env_state.set_vec_env_state(make_flicker_env("CartPole-v1", n_envs=2, flicker_prob=0.0), state)
+
+
+class PatchedTimeLimit(env_state.TimeLimit):
+    """Stands for the class that rl_zoo3.gym_patches installs (same name, same state)."""
+
+
+def test_env_state_treats_rl_zoo_patched_time_limit_as_time_limit():
+    """rl_zoo3 swaps gymnasium's TimeLimit for its subclass on import: a snapshot taken with either one restores into
+    the other (same state), but not into an env built of other layers."""
+
+    def make(time_limit, seed):
+        venv = DummyVecEnv([lambda: time_limit(gym.make("CartPole-v1").unwrapped, max_episode_steps=40)])
+        venv.seed(seed)
+        venv.reset()
+        return venv
+
+    for saved_with, restored_with in ((PatchedTimeLimit, env_state.TimeLimit), (env_state.TimeLimit, PatchedTimeLimit)):
+        venv = make(saved_with, 1)
+        for _ in range(25):
+            venv.step(np.array([0]))
+        state = json.loads(json.dumps(env_state.get_vec_env_state(venv)))
+        assert state["envs"][0][0]["class"] == "TimeLimit"
+        other = make(restored_with, 2)
+        env_state.set_vec_env_state(other, state)
+        assert other.envs[0]._elapsed_steps == venv.envs[0]._elapsed_steps > 0
+        for _ in range(60):  # the same steps, episode ends and resets
+            a, b = venv.step(np.array([1])), other.step(np.array([1]))
+            for x, y in zip(a[:3], b[:3], strict=True):
+                np.testing.assert_array_equal(x, y)
+    plain = DummyVecEnv([lambda: gym.make("CartPole-v1").unwrapped])
+    with pytest.raises(env_state.EnvStateUnsupported, match="built of"):
+        env_state.set_vec_env_state(plain, state)

@@ -19,11 +19,18 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import torch as th
-from gymnasium.wrappers import OrderEnforcing, PassiveEnvChecker, TimeLimit
+from gymnasium.wrappers import OrderEnforcing, PassiveEnvChecker
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecEnvWrapper, VecTransposeImage
 
 from sb3_adrqn.wrappers import BinaryToImage, FlickerObservation, PrevActionWrapper
+
+#: gymnasium's own ``TimeLimit``, also when rl_zoo3 has replaced ``gymnasium.wrappers.TimeLimit`` by its subclass.
+TimeLimit: type = next(cls for cls in gym.wrappers.TimeLimit.__mro__ if cls.__name__ == "TimeLimit")
+#: Layers saved under the name of the class whose state they share. rl_zoo3's ``PatchedTimeLimit`` (installed on
+#: import) only changes what ``step`` reports at the time limit, so a checkpoint from a process that imported rl_zoo3
+#: resumes in one that did not, and the other way round.
+SAME_STATE_AS = {"PatchedTimeLimit": "TimeLimit"}
 
 #: Layers whose whole state lives in plain attributes.
 PLAIN_STATE_LAYERS: tuple[type, ...] = (
@@ -99,6 +106,11 @@ def _layers(env: gym.Env) -> list[Any]:
     return layers
 
 
+def _layer_class(layer: Any) -> str:
+    name = type(layer).__qualname__
+    return SAME_STATE_AS.get(name, name)
+
+
 def _layer_state(layer: Any) -> dict[str, Any]:
     if callable(getattr(layer, "get_state", None)) and callable(getattr(layer, "set_state", None)):
         return {"get_state": encode(layer.get_state())}
@@ -140,7 +152,7 @@ def get_vec_env_state(venv: VecEnv) -> dict[str, Any]:
     base = _base_vec_env(venv)
     envs = []
     for env in base.envs:
-        envs.append([{"class": type(layer).__qualname__, **_layer_state(layer)} for layer in _layers(env)])
+        envs.append([{"class": _layer_class(layer), **_layer_state(layer)} for layer in _layers(env)])
     return {"n_envs": base.num_envs, "envs": envs, "seeds": encode(base._seeds), "options": encode(base._options)}
 
 
@@ -156,7 +168,7 @@ def set_vec_env_state(venv: VecEnv, state: dict[str, Any]) -> None:
     plan = []
     for env, saved in zip(base.envs, state["envs"], strict=True):
         layers = _layers(env)
-        classes = [type(layer).__qualname__ for layer in layers]
+        classes = [_layer_class(layer) for layer in layers]
         if classes != [s["class"] for s in saved]:
             raise EnvStateUnsupported(f"the env is built of {classes}, the saved one of {[s['class'] for s in saved]}")
         for layer, layer_state in zip(layers, saved, strict=True):
