@@ -12,6 +12,7 @@ the table already in docs/results.md are kept (for options whose code did not ch
 import argparse
 import json
 import multiprocessing as mp
+import re
 import time
 from pathlib import Path
 
@@ -68,6 +69,20 @@ def main():
     args = parser.parse_args()
 
     tag = args.env.replace("/", "-")
+    section_id = f"ablation-{tag}"
+    cmd = (f"python benchmarks/ablation.py --env {args.env} --timesteps {args.timesteps} --seeds "
+           + " ".join(map(str, args.seeds)) + f" --flicker {args.flicker:g} --episodes {args.episodes}")
+    # Rows of options not rerun now come from the table already written, which must have the same settings.
+    kept: dict[str, str] = {}
+    if set(args.configs) != set(CONFIGS):
+        previous = read_section(RESULTS, section_id)
+        if previous is not None:
+            made_by = re.search(r"python benchmarks/ablation\.py[^\n]*", previous)
+            if made_by is None or made_by.group(0).split(" --configs")[0] != cmd:
+                raise SystemExit(f"The {section_id} table in {RESULTS} was made with other settings "
+                                 f"({made_by.group(0) if made_by else 'unknown'}); rerun every option with {cmd}")
+            kept = {name: row for name, row in table_rows(previous).items()
+                    if name in CONFIGS and name not in args.configs}
     start = time.time()
     jobs = [(name, args.env, seed, args.timesteps, args.flicker, args.episodes,
              str(Path(args.output) / tag / name.replace("=", "")))
@@ -77,21 +92,25 @@ def main():
     minutes = (time.time() - start) / 60
 
     by_name = {name: [r for r in results if r["config"] == name] for name in args.configs}
-    section_id = f"ablation-{tag}"
-    # Rows of options not rerun now come from the table already written (same env, steps and seeds).
-    kept = {} if set(args.configs) == set(CONFIGS) else table_rows(read_section(RESULTS, section_id))
-    kept = {name: row for name, row in kept.items() if name in CONFIGS and name not in args.configs}
+
+    def kept_mean(row: str) -> float:
+        return float(row.split("|")[3].split("±")[0])
+
     if "paper" in by_name:
         base = float(np.mean([r["mean_reward"] for r in by_name["paper"]]))
     elif "paper" in kept:
-        base = float(kept["paper"].split("|")[3].split("±")[0])
+        base = kept_mean(kept["paper"])
     else:
         base = None
     lines = ["| option | per-seed test score | mean ± std over seeds | Δ mean vs paper | train min / run |",
              "|---|---|---|---|---|"]
     for name in CONFIGS:
-        if name in kept:
-            lines.append(kept[name])
+        if name in kept:  # its Δ against the paper mean of this table
+            cells = kept[name].split("|")
+            if base is not None and name != "paper":
+                delta_kept = kept_mean(kept[name]) - base
+                cells[4] = f" {delta_kept if abs(delta_kept) >= 0.05 else 0.0:+.1f} "
+            lines.append("|".join(cells))
             continue
         if name not in by_name:
             continue
@@ -100,8 +119,6 @@ def main():
         delta = "" if base is None or name == "paper" else f"{scores.mean() - base:+.1f}"
         lines.append(f"| {name} | " + ", ".join(f"{s:.1f}" for s in scores) + f" | {scores.mean():.1f} ± {scores.std():.1f} "
                      f"| {delta} | {np.mean([r['train_seconds'] for r in runs]) / 60:.1f} |")
-    cmd = (f"python benchmarks/ablation.py --env {args.env} --timesteps {args.timesteps} --seeds "
-           + " ".join(map(str, args.seeds)) + f" --flicker {args.flicker:g} --episodes {args.episodes}")
     if kept:
         cmd += " --configs " + " ".join(args.configs)
     rerun = (f" This invocation reran {', '.join(f'`{name}`' for name in args.configs)}; the other rows are kept from "

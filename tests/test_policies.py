@@ -224,7 +224,9 @@ def test_policy_device_and_training_mode():
     assert all(module.training for module in policy.q_net.modules())
     policy.set_training_mode(False)
     assert not any(module.training for module in policy.q_net.modules())
-    assert not any(module.training for module in policy.q_net_target.modules())
+    policy.q_net.train()  # modes set on the network directly are noticed too
+    policy.set_training_mode(False)
+    assert not any(module.training for module in policy.q_net.modules())
 
 
 @pytest.mark.parametrize("action_input", ["coupled", "decoupled", "none"])

@@ -143,6 +143,34 @@ def test_adrqn_prioritized_training_updates_priorities(tmp_path):
         uniform.load_replay_buffer(tmp_path / "buffer.pkl")
 
 
+@pytest.mark.parametrize("wrapped", [False, True])
+def test_old_prioritized_burn_in_buffer_gets_fresh_priorities(tmp_path, wrapped):
+    """A prioritised buffer pickled before burn-in windows were front-padded kept priorities for the old window starts
+    (burn_in steps earlier); on load every stored start gets the max priority again and the write head none."""
+    env = make_flicker_env("CartPole-v1", seed=0)
+    model = ADRQN("MlpLstmPolicy", env, policy_kwargs=SMALL, prioritized=True, burn_in=3, sequence_length=4, seed=0,
+                  **{**FAST, "buffer_size": 300 if wrapped else 2000})
+    model.learn(400)
+    buffer = model.replay_buffer
+    assert buffer.full == wrapped
+    capacity = buffer.priorities.capacity
+    buffer.priorities.update(np.arange(capacity), np.random.default_rng(0).random(capacity))
+    del buffer.burn_in
+    model.save_replay_buffer(tmp_path / "old.pkl")
+    model.load_replay_buffer(tmp_path / "old.pkl")
+    loaded = model.replay_buffer
+    assert loaded.burn_in == 3
+    leaves = loaded.priorities[np.arange(loaded.priorities.capacity)]
+    stored = np.zeros(loaded.buffer_size, dtype=bool)
+    stored[: loaded.pos] = True
+    if loaded.full:
+        stored[:] = True
+        stored[loaded.pos] = False
+    np.testing.assert_allclose(leaves[np.repeat(stored, loaded.n_envs)], loaded.max_priority**loaded.alpha)
+    assert not leaves[np.repeat(~stored, loaded.n_envs)].any()
+    model.learn(50, reset_num_timesteps=False)  # and it trains on
+
+
 def test_prioritized_argument_errors():
     env = make_flicker_env("CartPole-v1", seed=0)
     with pytest.raises(ValueError, match="contradicts prioritized"):

@@ -561,6 +561,9 @@ class ADRQN(DQN):
         else:
             if not hasattr(loaded, "burn_in"):  # saved before buffers knew the burn-in: same data, sampled as now
                 loaded.burn_in = self.burn_in
+                if self.burn_in and isinstance(loaded, PrioritizedSequenceReplayBuffer):
+                    # Its priorities belonged to the old window starts, burn_in steps earlier: start them afresh.
+                    loaded.reset_priorities()
             for name, mine, theirs in (
                 ("observation_space", self.observation_space, loaded.observation_space),
                 ("action_space", self.action_space, loaded.action_space),

@@ -462,6 +462,15 @@ class PrioritizedSequenceReplayBuffer(RecurrentSequenceReplayBuffer):
         samples = self._get_windows(starts, env_indices, env)
         return samples._replace(weights=self.to_torch(weights.astype(np.float32)), indices=indices)
 
+    def reset_priorities(self) -> None:
+        """Give every stored start the largest priority so far (as new transitions get) and the rest none."""
+        n_stored = self.buffer_size if self.full else self.pos
+        leaves = np.zeros(self.buffer_size * self.n_envs)
+        starts = (self.pos + 1 + np.arange(n_stored - 1)) % self.buffer_size if self.full else np.arange(n_stored)
+        flat = (starts[:, None] * self.n_envs + np.arange(self.n_envs)).reshape(-1)
+        leaves[flat] = self.max_priority**self.alpha
+        self.priorities.update(np.arange(leaves.size), leaves)
+
     def update_priorities(self, indices: np.ndarray, priorities: np.ndarray) -> None:
         """
         Set the priorities of the windows sampled at ``indices`` (the ``indices`` of a sample).
