@@ -15,6 +15,7 @@ from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.vec_env import VecEnv, VecTransposeImage
 
 from sb3_adrqn.adrqn import ADRQN, DDRQN, DRQN
+from sb3_adrqn.common import env_state
 from sb3_adrqn.envs import make_flicker_atari_env, make_flicker_env, pomdp_wrapper
 from sb3_adrqn.registration import register_envs
 from sb3_adrqn.wrappers import PREV_REWARD_KEY, BinaryToImage
@@ -141,11 +142,25 @@ class SeededEvalCallback(EvalCallback):
         return super()._on_step()
 
 
-def _resume_monitor_logs(monitor_dir: Path, checkpoint_time: float, venv: VecEnv) -> None:
+def _monitor_episode_counts(resume_state: dict[str, Any] | None) -> list[int] | None:
+    """How many episodes each env's Monitor had finished in a checkpoint's env snapshot (``None`` without one)."""
+    if not resume_state or "env" not in resume_state:
+        return None
+    counts = []
+    for layers in resume_state["env"]["envs"]:
+        monitor = [layer for layer in layers if layer["class"] == "Monitor" and "attributes" in layer]
+        if len(monitor) != 1:
+            return None
+        counts.append(len(env_state.decode(monitor[0]["attributes"]["episode_returns"])))
+    return counts
+
+
+def _resume_monitor_logs(monitor_dir: Path, venv: VecEnv, episode_counts: list[int] | None, saved_at: float) -> None:
     """
-    Prepare a resumed run's Monitor logs: drop the rows of episodes that ended after the checkpoint was written (the
-    resumed run plays them again), and give each env's Monitor the ``t_start`` of its file, so that the appended rows
-    keep one time axis.
+    Prepare a resumed run's Monitor logs: drop the rows of episodes that ended after the checkpoint (the resumed run
+    plays them again), and give each env's Monitor the ``t_start`` of its file, so that the appended rows keep one
+    time axis. With the checkpoint's env snapshot the rows to keep are counted (``episode_counts``, one per env);
+    otherwise they are those that ended by the checkpoint's wall-clock time ``saved_at``.
     """
     for rank in range(venv.num_envs):
         path = monitor_dir / f"{rank}.monitor.csv"
@@ -154,8 +169,11 @@ def _resume_monitor_logs(monitor_dir: Path, checkpoint_time: float, venv: VecEnv
         lines = path.read_text().splitlines(keepends=True)
         header, rows = lines[:2], lines[2:]
         t_start = float(json.loads(header[0][1:])["t_start"])
-        column = header[1].strip().split(",").index("t")
-        keep = [row for row in rows if t_start + float(row.split(",")[column]) <= checkpoint_time]
+        if episode_counts is not None:
+            keep = rows[: episode_counts[rank]]
+        else:
+            column = header[1].strip().split(",").index("t")
+            keep = [row for row in rows if t_start + float(row.split(",")[column]) <= saved_at]
         if len(keep) < len(rows):
             path.write_text("".join(header + keep))
         venv.env_method("set_wrapper_attr", "t_start", t_start, indices=[rank])
@@ -226,7 +244,9 @@ def train(
         model = algo_class.load(checkpoint[0], env=train_env, device=device, tensorboard_log=str(run_dir / "tb"))
         if checkpoint[1] is not None:
             model.load_replay_buffer(checkpoint[1])
-        _resume_monitor_logs(run_dir / "monitor", checkpoint[0].stat().st_mtime, train_env)
+        resume_state = model._resume_state if isinstance(model, ADRQN) else None
+        saved_at = (resume_state or {}).get("saved_at", checkpoint[0].stat().st_mtime)  # older checkpoints: the mtime
+        _resume_monitor_logs(run_dir / "monitor", train_env, _monitor_episode_counts(resume_state), saved_at)
     else:
         model = algo_class(policy, train_env, seed=seed, device=device, verbose=verbose,
                            tensorboard_log=str(run_dir / "tb"), **kwargs)

@@ -54,9 +54,10 @@ def test_periodic_evaluation_checkpoints_and_resume(tmp_path):
     assert list(evaluations["timesteps"]) == [200, 400, 600]
     checkpoint, buffer = latest_checkpoint(run_dir)
     assert checkpoint.name == "model_600_steps.zip" and buffer is not None
-    # A crash after the checkpoint at step 400: its run folder still has the logs written up to step 600.
+    # A crash after the checkpoint at step 400: its run folder still has the logs written up to step 600. The folder
+    # is copied without its timestamps (the checkpoint's mtime becomes the copy time).
     crashed = tmp_path / "b" / run_dir.name
-    shutil.copytree(run_dir, crashed)
+    shutil.copytree(run_dir, crashed, copy_function=shutil.copy)
     for name in ("model_600_steps.zip", "model_replay_buffer_600_steps.pkl"):
         (crashed / "checkpoints" / name).unlink()
     resumed = train(output=tmp_path / "b", resume=True, **args)
@@ -130,3 +131,21 @@ def test_prev_reward_option_trains_and_evaluates(tmp_path, capsys):
     assert main(["evaluate", str(model_path), "--episodes", "2"]) == 0
     with pytest.raises(ValueError, match="prev_reward needs an action-using variant"):
         train(algo="drqn", timesteps=10, output=tmp_path, prev_reward=True, progress_bar=False)
+
+
+def test_resume_trims_monitor_rows_by_time_without_an_env_snapshot(tmp_path):
+    """Envs whose state is not saved (Atari, MinAtar): rows are cut at the checkpoint's saved_at time."""
+    import gymnasium as gym
+    from stable_baselines3.common.monitor import Monitor
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from sb3_adrqn.experiments import _monitor_episode_counts, _resume_monitor_logs
+
+    (tmp_path / "0.monitor.csv").write_text('#{"t_start": 100.0, "env_id": "x"}\nr,l,t\n1,10,1.0\n2,20,2.0\n3,30,3.0\n')
+    venv = DummyVecEnv([lambda: Monitor(gym.make("CartPole-v1"))])
+    assert _monitor_episode_counts({"num_timesteps": 5, "unsupported": "ALE"}) is None
+    _resume_monitor_logs(tmp_path, venv, None, saved_at=102.5)
+    assert (tmp_path / "0.monitor.csv").read_text().splitlines()[2:] == ["1,10,1.0", "2,20,2.0"]
+    assert venv.envs[0].get_wrapper_attr("t_start") == 100.0
+    _resume_monitor_logs(tmp_path, venv, [1], saved_at=0.0)  # with a snapshot: its episode count
+    assert (tmp_path / "0.monitor.csv").read_text().splitlines()[2:] == ["1,10,1.0"]

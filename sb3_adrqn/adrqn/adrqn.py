@@ -1,6 +1,7 @@
 """ADRQN: Action-specific Deep Recurrent Q-Network (Zhu, Li, Poupart, Miao 2017), with DRQN and DDRQN."""
 
 import json
+import time
 import warnings
 import zipfile
 from typing import Any, ClassVar, Literal, TypeVar
@@ -484,7 +485,8 @@ class ADRQN(DQN):
                 collected_episodes=int(step_locals["num_collected_episodes"]) + offset_episodes,
                 episodes_ended=int(np.sum(step_locals["dones"])),
             )
-        state = dict(num_timesteps=int(self.num_timesteps), pending_step=pending)
+        # saved_at: the wall-clock time of the snapshot, for logs that must be cut where it was taken.
+        state = dict(num_timesteps=int(self.num_timesteps), pending_step=pending, saved_at=time.time())
         try:
             envs = env_state.get_vec_env_state(self.env)
         except env_state.EnvStateUnsupported as exc:
