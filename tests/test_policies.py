@@ -252,3 +252,25 @@ def test_front_padded_burn_in_starts_at_the_first_real_step(action_input):
                 policy.q_net.q_values_sequence(obs, state, burn_in=4, burn_in_lengths=th.full((4,), 4)),
                 policy.q_net.q_values_sequence(obs, state, burn_in=4),
             )
+
+
+@pytest.mark.parametrize("shape,conv_layers", [((1, 84, 84), None), ((4, 10, 10), [(16, 3, 1), (32, 3, 1)])])
+def test_blank_frames_skip_the_convolutions_with_the_same_features_and_gradients(shape, conv_layers):
+    th.manual_seed(0)
+    kwargs = {} if conv_layers is None else {"conv_layers": conv_layers}
+    cnn = PaperCNN(spaces.Box(0, 255, shape, dtype=np.uint8), **kwargs)
+    frames = th.rand(7, *shape)
+    frames[[0, 3, 4]] = 0  # flickered out (or window padding)
+    calls = []
+    cnn.cnn.register_forward_hook(lambda module, inputs, output: calls.append(inputs[0].shape[0]))
+    features = cnn(frames)
+    assert calls == [4]  # only the four non-blank frames went through the convolutions
+    reference = cnn.cnn(frames)
+    th.testing.assert_close(features, reference, rtol=1e-5, atol=1e-6)
+    grads = th.autograd.grad((features * th.arange(features.shape[1])).sum(), list(cnn.parameters()))
+    reference_grads = th.autograd.grad((reference * th.arange(features.shape[1])).sum(), list(cnn.parameters()))
+    for grad, expected in zip(grads, reference_grads, strict=True):
+        th.testing.assert_close(grad, expected, rtol=1e-4, atol=1e-4 * float(expected.abs().max()))
+    for batch in (th.zeros(1, *shape), th.zeros(3, *shape), frames[1:3], frames[:1]):  # one, all, none blank
+        th.testing.assert_close(cnn(batch), cnn.cnn(batch), rtol=1e-5, atol=1e-6)
+        assert cnn(batch).shape == (batch.shape[0], cnn.features_dim)

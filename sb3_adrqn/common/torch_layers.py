@@ -20,6 +20,13 @@ class PaperCNN(BaseFeaturesExtractor):
     ReLU, flattened (3136 features for an 84×84 frame). Unlike SB3's ``NatureCNN`` there is no dense layer after the
     convolutions: the LSTM consumes the flattened maps directly.
 
+    Blank frames (all zeros: a flickered-out frame, or the padding of a replay window) skip the convolutions on the
+    CPU. The convolutions have no padding, so a constant input gives a constant map at every layer: the features of a
+    blank frame are ``relu(b_1)`` pushed through each kernel's spatial sum, the same values (up to float rounding)
+    with the same gradients, at the cost of three tiny products. With flicker 0.5 that is half the CNN work of
+    acting and training (docs/benchmarks.md). On CUDA every frame goes through the convolutions, which are cheap
+    there, since picking out the blank frames would cost a host sync.
+
     :param observation_space: Image observation space (channel-first after SB3's ``VecTransposeImage``).
     :param conv_layers: ``(out_channels, kernel_size, stride)`` per layer; pass smaller kernels for small frames
         such as MinAtar's 10×10.
@@ -56,9 +63,32 @@ class PaperCNN(BaseFeaturesExtractor):
                 ) from exc
         super().__init__(observation_space, int(n_flatten))
         self.cnn = cnn
+        self._convs = [layer for layer in cnn if isinstance(layer, nn.Conv2d)]
+        self._out_positions = int(n_flatten) // self._convs[-1].out_channels  # of the last feature map
 
     def forward(self, observations: th.Tensor) -> th.Tensor:
-        return self.cnn(observations)
+        n_frames = observations.shape[0]
+        if observations.device.type != "cpu" or n_frames == 0:
+            return self.cnn(observations)
+        if n_frames == 1:  # acting with one env
+            return self.cnn(observations) if bool(th.count_nonzero(observations)) else self.blank_features()
+        kept = observations.reshape(n_frames, -1).any(dim=1)
+        n_kept = int(kept.sum())
+        if n_kept == n_frames:
+            return self.cnn(observations)
+        if n_kept == 0:
+            return self.blank_features().expand(n_frames, -1)
+        rows = th.argsort(kept.logical_not().to(th.int8), stable=True)  # the non-blank frames first, in their order
+        features = th.cat([self.cnn(observations[rows[:n_kept]]), self.blank_features().expand(n_frames - n_kept, -1)])
+        return features[th.argsort(rows)]
+
+    def blank_features(self) -> th.Tensor:
+        """The features ``[1, features_dim]`` of an all-zero frame, from the weights (differentiable)."""
+        first = self._convs[0]
+        value = th.relu(first.bias) if first.bias is not None else first.weight.new_zeros(first.out_channels)
+        for conv in self._convs[1:]:  # a constant map stays constant: each kernel acts through its spatial sum
+            value = th.relu(conv.weight.sum(dim=(2, 3)) @ value + (conv.bias if conv.bias is not None else 0.0))
+        return value.repeat_interleave(self._out_positions).unsqueeze(0)  # flattened (channel, height, width)
 
 
 def split_observation_space(observation_space: spaces.Space) -> tuple[spaces.Space, spaces.Discrete | None]:
