@@ -217,22 +217,38 @@ def collection_speed(n_steps, n_envs, rounds=5):
 
 
 def acting_network_cost(repeats=200):
-    """Median ms of the network part of one acting step (``policy.predict`` for one env), ADRQN and DQN in turns."""
+    """
+    Mean ms of the network part of one acting step (``policy.predict`` for one env), ADRQN and DQN in turns, over the
+    observations of a random-action episode segment: with flicker, about half of ADRQN's frames are blank and skip
+    the convolutions, so the cost is bimodal and the mean (without the slowest 5% of calls) is the per-step cost.
+    """
+    rng = np.random.default_rng(1)
+
+    def observations(env):
+        obs, seen = env.reset(), []
+        for _ in range(repeats):
+            seen.append(obs)
+            obs = env.step(rng.integers(0, N_ACTIONS, size=1))[0]
+        return seen
+
     env = make_flicker_atari_env("PongNoFrameskip-v4", n_envs=1, seed=0)
     model = adrqn_model(env)
-    obs = env.reset()
-    state = None
-    start = np.zeros(1, dtype=bool)
-
-    def adrqn_step():
-        nonlocal state
-        _, state = model.policy.predict(obs, state=state, episode_start=start)
-
+    adrqn_obs = observations(env)
     dqn_env = VecFrameStack(make_atari_env("PongNoFrameskip-v4", n_envs=1, seed=0), n_stack=4)
     dqn = DQN("CnnPolicy", dqn_env, buffer_size=1_000, device="cpu", seed=0)
-    dqn_obs = dqn_env.reset()
-    adrqn_s, dqn_s = time_pair(adrqn_step, lambda: dqn.policy.predict(dqn_obs), repeats)
-    return adrqn_s * 1e3, dqn_s * 1e3
+    dqn_obs = observations(dqn_env)
+    state, start = None, np.zeros(1, dtype=bool)
+    times: dict[str, list[float]] = {"adrqn": [], "dqn": []}
+    for _ in range(2):  # the first pass warms up
+        for adrqn_o, dqn_o in zip(adrqn_obs, dqn_obs, strict=True):
+            begin = time.perf_counter()
+            _, state = model.policy.predict(adrqn_o, state=state, episode_start=start)
+            middle = time.perf_counter()
+            dqn.policy.predict(dqn_o)
+            times["adrqn"].append(middle - begin)
+            times["dqn"].append(time.perf_counter() - middle)
+    trimmed = {name: np.sort(values[repeats:])[: int(0.95 * repeats)] for name, values in times.items()}
+    return float(trimmed["adrqn"].mean()) * 1e3, float(trimmed["dqn"].mean()) * 1e3
 
 
 def training_speed(n_steps):
@@ -313,7 +329,7 @@ def main():
     out += ["### 2. Collection speed on PongNoFrameskip-v4 (1 env)", "",
             "| | acting loop steps/s | vs DQN | ms per step | of which network forward | of which env | the rest (ours / SB3's loop) |",
             "|---|---|---|---|---|---|---|",
-            f"| ADRQN (policy + LSTM state, ε-greedy, buffer add) | {speeds['adrqn']:.0f} | {speeds['adrqn'] / speeds['dqn']:.2f}× "
+            f"| ADRQN (policy + LSTM state, ε-greedy, buffer add; flickering Pong, p = 0.5) | {speeds['adrqn']:.0f} | {speeds['adrqn'] / speeds['dqn']:.2f}× "
             f"| {1e3 / speeds['adrqn']:.2f} | {adrqn_net:.2f} | {floor_ms:.2f} | {rest(speeds['adrqn'], adrqn_net):.2f} |",
             f"| SB3 DQN `CnnPolicy`, 4 stacked frames | {speeds['dqn']:.0f} | 1.00× | {1e3 / speeds['dqn']:.2f} | {dqn_net_ms:.2f} "
             f"| {floor_ms:.2f} | {rest(speeds['dqn'], dqn_net_ms):.2f} |",
