@@ -74,7 +74,7 @@ def main():
            + " ".join(map(str, args.seeds)) + f" --flicker {args.flicker:g} --episodes {args.episodes}")
     # Rows of options not rerun now come from the table already written, which must have the same settings.
     kept: dict[str, str] = {}
-    if set(args.configs) != set(CONFIGS):
+    if set(args.configs) != set(CONFIGS) and not args.no_write:  # --no-write prints the rerun rows only
         previous = read_section(RESULTS, section_id)
         if previous is not None:
             made_by = re.search(r"python benchmarks/ablation\.py[^\n]*", previous)
