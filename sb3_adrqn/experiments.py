@@ -5,6 +5,7 @@ evaluation and checkpoints (resumable), test a model (paper §4.3), sweep the ob
 import json
 import re
 import time
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -164,12 +165,17 @@ def _resume_monitor_logs(monitor_dir: Path, venv: VecEnv, episode_counts: list[i
     """
     for rank in range(venv.num_envs):
         path = monitor_dir / f"{rank}.monitor.csv"
-        if not path.exists():
+        lines = path.read_text().splitlines(keepends=True) if path.exists() else []
+        if len(lines) < 2:  # no log of this env before the crash: its Monitor has just opened an empty file
+            t_start = venv.env_method("get_wrapper_attr", "t_start", indices=[rank])[0]
+            path.write_text("#" + json.dumps({"t_start": t_start, "env_id": None}) + "\nr,l,t\n")
             continue
-        lines = path.read_text().splitlines(keepends=True)
         header, rows = lines[:2], lines[2:]
         t_start = float(json.loads(header[0][1:])["t_start"])
         if episode_counts is not None:
+            if episode_counts[rank] > len(rows):
+                warnings.warn(f"{path} has {len(rows)} episodes, the checkpoint's env snapshot {episode_counts[rank]}: "
+                              "the log was written by another run; it is kept as it is")
             keep = rows[: episode_counts[rank]]
         else:
             column = header[1].strip().split(",").index("t")

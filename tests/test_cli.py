@@ -149,3 +149,26 @@ def test_resume_trims_monitor_rows_by_time_without_an_env_snapshot(tmp_path):
     assert venv.envs[0].get_wrapper_attr("t_start") == 100.0
     _resume_monitor_logs(tmp_path, venv, [1], saved_at=0.0)  # with a snapshot: its episode count
     assert (tmp_path / "0.monitor.csv").read_text().splitlines()[2:] == ["1,10,1.0"]
+    with pytest.warns(UserWarning, match="another run"):  # fewer rows than the snapshot's episodes: kept, with a warning
+        _resume_monitor_logs(tmp_path, venv, [4], saved_at=0.0)
+    assert (tmp_path / "0.monitor.csv").read_text().splitlines()[2:] == ["1,10,1.0"]
+
+
+def test_resume_writes_a_header_for_a_missing_monitor_log(tmp_path):
+    import gymnasium as gym
+    from stable_baselines3.common.monitor import Monitor
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from sb3_adrqn.experiments import _resume_monitor_logs
+
+    path = tmp_path / "0.monitor.csv"
+    venv = DummyVecEnv([lambda: Monitor(gym.make("CartPole-v1"), str(path), override_existing=False)])
+    assert path.read_text() == ""  # appending to a log that did not exist: no header yet
+    _resume_monitor_logs(tmp_path, venv, [3], saved_at=0.0)
+    venv.reset()
+    for _ in range(60):
+        venv.step([0])
+    venv.close()
+    from stable_baselines3.common.monitor import load_results
+
+    assert len(load_results(str(tmp_path))) >= 1  # a readable log

@@ -274,3 +274,20 @@ def test_blank_frames_skip_the_convolutions_with_the_same_features_and_gradients
     for batch in (th.zeros(1, *shape), th.zeros(3, *shape), frames[1:3], frames[:1]):  # one, all, none blank
         th.testing.assert_close(cnn(batch), cnn.cnn(batch), rtol=1e-5, atol=1e-6)
         assert cnn(batch).shape == (batch.shape[0], cnn.features_dim)
+
+
+def test_blank_frame_shortcut_edge_cases():
+    th.manual_seed(0)
+    cnn = PaperCNN(spaces.Box(0, 255, (1, 84, 84), dtype=np.uint8))
+    blank = th.zeros(4, 1, 84, 84)
+    cnn(blank).sum().backward()  # a whole batch blank: every weight gets a gradient (zero for the first kernel)
+    assert all(p.grad is not None for p in cnn.parameters())
+    assert not cnn.cnn[0].weight.grad.any() and cnn.cnn[0].bias.grad.any()
+    frames = th.rand(3, 1, 84, 84)
+    frames[1] = 0
+    frames.requires_grad_(True)
+    grad = th.autograd.grad(cnn(frames).sum(), frames)[0]  # gradients for the frames: the convolutions for all
+    th.testing.assert_close(grad, th.autograd.grad(cnn.cnn(frames).sum(), frames)[0])
+    assert grad[1].any()
+    flat = PaperCNN(spaces.Box(0, 255, (1, 4, 4), dtype=np.uint8), conv_layers=[])  # no convolutions at all
+    assert flat(th.zeros(2, 1, 4, 4)).shape == (2, 16)

@@ -503,7 +503,8 @@ class ADRQN(DQN):
         try:  # SB3 would cloudpickle anything that is not JSON: make sure nothing is
             json.dumps(state)
         except (TypeError, ValueError) as exc:
-            return {"num_timesteps": state["num_timesteps"], "pending_step": pending, "unsupported": repr(exc)}
+            return {"num_timesteps": state["num_timesteps"], "pending_step": pending, "saved_at": state["saved_at"],
+                    "unsupported": repr(exc)}
         return state
 
     def _restore_resume_state(self, state: dict[str, Any]) -> bool:

@@ -64,11 +64,13 @@ class PaperCNN(BaseFeaturesExtractor):
         super().__init__(observation_space, int(n_flatten))
         self.cnn = cnn
         self._convs = [layer for layer in cnn if isinstance(layer, nn.Conv2d)]
-        self._out_positions = int(n_flatten) // self._convs[-1].out_channels  # of the last feature map
+        # Positions of the last feature map (0 without convolutions: no blank-frame shortcut then).
+        self._out_positions = int(n_flatten) // self._convs[-1].out_channels if self._convs else 0
 
     def forward(self, observations: th.Tensor) -> th.Tensor:
         n_frames = observations.shape[0]
-        if observations.device.type != "cpu" or n_frames == 0:
+        # The shortcut gives no gradient with respect to the frames themselves: saliency-style uses take the convolutions.
+        if observations.device.type != "cpu" or n_frames == 0 or not self._convs or observations.requires_grad:
             return self.cnn(observations)
         if n_frames == 1:  # acting with one env
             return self.cnn(observations) if bool(th.count_nonzero(observations)) else self.blank_features()
@@ -86,6 +88,9 @@ class PaperCNN(BaseFeaturesExtractor):
         """The features ``[1, features_dim]`` of an all-zero frame, from the weights (differentiable)."""
         first = self._convs[0]
         value = th.relu(first.bias) if first.bias is not None else first.weight.new_zeros(first.out_channels)
+        # The first kernel meets only zeros: a zero gradient (as the convolution gives it), not a missing one, so that
+        # the optimizer still steps it (Adam's moments) when a whole batch is blank.
+        value = value + 0.0 * first.weight.sum()
         for conv in self._convs[1:]:  # a constant map stays constant: each kernel acts through its spatial sum
             value = th.relu(conv.weight.sum(dim=(2, 3)) @ value + (conv.bias if conv.bias is not None else 0.0))
         return value.repeat_interleave(self._out_positions).unsqueeze(0)  # flattened (channel, height, width)
