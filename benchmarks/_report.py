@@ -4,19 +4,22 @@ import re
 from pathlib import Path
 
 
+def _section_pattern(section_id: str) -> re.Pattern[str]:
+    """The block between ``<!-- section_id -->`` and ``<!-- /section_id -->`` (and its newline); group 1 is its body."""
+    return re.compile(f"<!-- {re.escape(section_id)} -->(.*?)<!-- /{re.escape(section_id)} -->\n", re.S)
+
+
 def write_section(doc: Path, section_id: str, section: str, title: str) -> None:
     """Replace the block between ``<!-- section_id -->`` and ``<!-- /section_id -->`` in ``doc`` (or append it)."""
     text = doc.read_text() if doc.exists() else f"# {title}\n\n"
-    pattern = re.compile(f"<!-- {re.escape(section_id)} -->.*?<!-- /{re.escape(section_id)} -->\n", re.S)
+    pattern = _section_pattern(section_id)
     text = pattern.sub(lambda _: section, text) if pattern.search(text) else text + "\n" + section
     doc.write_text(text)
 
 
 def read_section(doc: Path, section_id: str) -> str | None:
     """The block between ``<!-- section_id -->`` and ``<!-- /section_id -->`` in ``doc``, or ``None``."""
-    if not doc.exists():
-        return None
-    match = re.search(f"<!-- {re.escape(section_id)} -->(.*?)<!-- /{re.escape(section_id)} -->", doc.read_text(), re.S)
+    match = _section_pattern(section_id).search(doc.read_text()) if doc.exists() else None
     return match.group(1) if match else None
 
 

@@ -250,7 +250,7 @@ def train(
         model = algo_class.load(checkpoint[0], env=train_env, device=device, tensorboard_log=str(run_dir / "tb"))
         if checkpoint[1] is not None:
             model.load_replay_buffer(checkpoint[1])
-        resume_state = model._resume_state if isinstance(model, ADRQN) else None
+        resume_state = model._resume_state
         saved_at = (resume_state or {}).get("saved_at", checkpoint[0].stat().st_mtime)  # older checkpoints: the mtime
         _resume_monitor_logs(run_dir / "monitor", train_env, _monitor_episode_counts(resume_state), saved_at)
     else:

@@ -68,29 +68,6 @@ def check_windows(samples, seq_len, heads):
         assert not samples.rewards[b, n_valid:].any()
 
 
-@settings(max_examples=40, deadline=None)
-@given(
-    n_envs=st.integers(1, 4),
-    per_env=st.integers(12, 40),
-    steps=st.integers(1, 200),
-    seq_len=st.integers(1, 10),
-    seed=st.integers(0, 2**16),
-)
-def test_windows_never_mix_episodes_or_envs(n_envs, per_env, steps, seq_len, seed):
-    if seq_len + 1 > per_env:
-        return
-    rng = np.random.default_rng(seed)
-    np.random.seed(seed)
-    buffer = RecurrentSequenceReplayBuffer(
-        per_env * n_envs, OBS_SPACE, spaces.Discrete(N_ACTIONS), "cpu", n_envs, sequence_length=seq_len
-    )
-    heads = fill(buffer, n_envs, steps, rng)
-    samples = buffer.sample(64)
-    assert samples.observations.shape == (64, seq_len + 1, 4)
-    assert samples.mask.shape == samples.actions.shape == samples.rewards.shape == samples.dones.shape == (64, seq_len)
-    check_windows(samples, seq_len, heads)
-
-
 def check_burn_in(samples, burn_in, seq_len, heads, buffer):
     """Windows with burn-in: the trained part is a valid window (check_windows); before it come the real burn-in steps
     of the same episode and env, consecutive up to the step before the start, after front padding of zeros. There are
@@ -120,17 +97,18 @@ def check_burn_in(samples, burn_in, seq_len, heads, buffer):
             assert (env, ep, start - n - 1) not in stored  # cut only where the older step is gone
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=80, deadline=None)
 @given(
-    n_envs=st.integers(1, 3),
+    n_envs=st.integers(1, 4),
     per_env=st.integers(12, 40),
     steps=st.integers(1, 200),
-    seq_len=st.integers(1, 6),
-    burn_in=st.integers(1, 5),
+    seq_len=st.integers(1, 10),
+    burn_in=st.one_of(st.just(0), st.integers(1, 5)),
     seed=st.integers(0, 2**16),
 )
-def test_burn_in_windows_are_front_padded_inside_their_episode(n_envs, per_env, steps, seq_len, burn_in, seed):
-    if seq_len + burn_in + 1 > per_env:
+def test_windows_never_mix_episodes_or_envs(n_envs, per_env, steps, seq_len, burn_in, seed):
+    """Valid windows (check_windows) for any buffer; with burn-in, also front-padded inside their episode."""
+    if burn_in + seq_len + 1 > per_env:
         return
     rng = np.random.default_rng(seed)
     np.random.seed(seed)
@@ -140,8 +118,14 @@ def test_burn_in_windows_are_front_padded_inside_their_episode(n_envs, per_env, 
     )
     heads = fill(buffer, n_envs, steps, rng)
     samples = buffer.sample(64)
-    assert samples.observations.shape == (64, burn_in + seq_len + 1, 4)
-    check_burn_in(samples, burn_in, seq_len, heads, buffer)
+    window = burn_in + seq_len
+    assert samples.observations.shape == (64, window + 1, 4)
+    assert samples.mask.shape == samples.actions.shape == samples.rewards.shape == samples.dones.shape == (64, window)
+    if burn_in:
+        check_burn_in(samples, burn_in, seq_len, heads, buffer)
+    else:
+        assert samples.burn_in_lengths is None
+        check_windows(samples, seq_len, heads)
 
 
 def test_burn_in_trains_the_first_steps_of_every_episode():

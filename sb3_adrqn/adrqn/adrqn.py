@@ -562,7 +562,7 @@ class ADRQN(DQN):
         if not isinstance(loaded, RecurrentSequenceReplayBuffer):
             problems.append(f"it is a {type(loaded).__name__}, not a RecurrentSequenceReplayBuffer")
         else:
-            if not hasattr(loaded, "burn_in"):  # saved before buffers knew the burn-in: same data, sampled as now
+            if "burn_in" not in vars(loaded):  # saved before buffers knew the burn-in: same data, sampled as now
                 loaded.burn_in = self.burn_in
                 if self.burn_in and isinstance(loaded, PrioritizedSequenceReplayBuffer):
                     # Its priorities belonged to the old window starts, burn_in steps earlier: start them afresh.

@@ -85,6 +85,8 @@ class RecurrentSequenceReplayBuffer(ReplayBuffer):
     """
 
     observations: ObsArray  # type: ignore[assignment]
+    #: The class default serves buffers pickled before they had a burn-in (their windows had none).
+    burn_in: int = 0
 
     def __init__(
         self,
@@ -330,7 +332,7 @@ class RecurrentSequenceReplayBuffer(ReplayBuffer):
         their real steps: the burn-in steps of the same episode before the start (a suffix of the burn-in part), then
         the steps from the start up to the episode end or the write head (a prefix of the trained part).
         """
-        burn_in, size = getattr(self, "burn_in", 0), self.buffer_size  # buffers pickled before burn_in existed: 0
+        burn_in, size = self.burn_in, self.buffer_size
         offsets = np.arange(self.sequence_length) - burn_in  # relative to the start
         time_idx = (starts[:, None] + offsets) % size
         env_col = env_indices[:, None]
@@ -353,7 +355,7 @@ class RecurrentSequenceReplayBuffer(ReplayBuffer):
     def _get_windows(
         self, starts: np.ndarray, env_indices: np.ndarray, env: VecNormalize | None = None
     ) -> RecurrentSequenceReplayBufferSamples:
-        burn_in = getattr(self, "burn_in", 0)
+        burn_in = self.burn_in
         batch_size, seq_len = starts.shape[0], self.sequence_length
         time_idx, mask = self._window_mask(starts, env_indices)
         env_col = env_indices[:, None]
