@@ -34,8 +34,17 @@ CONFIGS: dict[str, tuple[dict, bool]] = {
     "stored_state": ({"stored_state": True}, False),
     "prioritized": ({"prioritized": True}, False),
     "prev_reward": ({}, True),
-    "R2D2-style": ({"double_q": True, "policy_kwargs": {"dueling": True}, "n_steps": 3, "burn_in": 5,
-                    "stored_state": True, "prioritized": True}, True),
+    "R2D2-style": (
+        {
+            "double_q": True,
+            "policy_kwargs": {"dueling": True},
+            "n_steps": 3,
+            "burn_in": 5,
+            "stored_state": True,
+            "prioritized": True,
+        },
+        True,
+    ),
 }
 
 
@@ -52,8 +61,19 @@ def run_one(job):
         if cached["timesteps"] == timesteps and cached["eval_episodes"] == episodes:
             return {**cached, "config": name}
     hyperparams, prev_reward = CONFIGS[name]
-    result = train(algo="adrqn", env=env, flicker=flicker, timesteps=timesteps, seed=seed, eval_episodes=episodes,
-                   output=out, progress_bar=False, device="cpu", hyperparams=hyperparams, prev_reward=prev_reward)
+    result = train(
+        algo="adrqn",
+        env=env,
+        flicker=flicker,
+        timesteps=timesteps,
+        seed=seed,
+        eval_episodes=episodes,
+        output=out,
+        progress_bar=False,
+        device="cpu",
+        hyperparams=hyperparams,
+        prev_reward=prev_reward,
+    )
     return {**result, "config": name}
 
 
@@ -73,8 +93,11 @@ def main():
 
     tag = args.env.replace("/", "-")
     section_id = f"ablation-{tag}"
-    cmd = (f"python benchmarks/ablation.py --env {args.env} --timesteps {args.timesteps} --seeds "
-           + " ".join(map(str, args.seeds)) + f" --flicker {args.flicker:g} --episodes {args.episodes}")
+    cmd = (
+        f"python benchmarks/ablation.py --env {args.env} --timesteps {args.timesteps} --seeds "
+        + " ".join(map(str, args.seeds))
+        + f" --flicker {args.flicker:g} --episodes {args.episodes}"
+    )
     # Rows of options not rerun now come from the table already written, which must have the same settings.
     kept: dict[str, str] = {}
     if set(args.configs) != set(CONFIGS) and not args.no_write:  # --no-write prints the rerun rows only
@@ -82,16 +105,28 @@ def main():
         if previous is not None:
             made_by = re.search(r"python benchmarks/ablation\.py[^\n]*", previous)
             if made_by is None or made_by.group(0).split(" --configs")[0] != cmd:
-                raise SystemExit(f"The {section_id} table in {RESULTS} was made with other settings "
-                                 f"({made_by.group(0) if made_by else 'unknown'}); rerun every option with {cmd}")
-            kept = {name: row for name, row in table_rows(previous).items()
-                    if name in CONFIGS and name not in args.configs}
+                raise SystemExit(
+                    f"The {section_id} table in {RESULTS} was made with other settings "
+                    f"({made_by.group(0) if made_by else 'unknown'}); rerun every option with {cmd}"
+                )
+            kept = {name: row for name, row in table_rows(previous).items() if name in CONFIGS and name not in args.configs}
     start = time.time()
-    jobs = [(name, args.env, seed, args.timesteps, args.flicker, args.episodes,
-             str(Path(args.output) / tag / name.replace("=", "")))
-            for name in args.configs for seed in args.seeds]
-    results = run_jobs([Job(run_one, {"job": job}, name=f"{job[0]}/seed{job[2]}") for job in jobs], workers=args.workers,
-                       address=args.address).results
+    jobs = [
+        (
+            name,
+            args.env,
+            seed,
+            args.timesteps,
+            args.flicker,
+            args.episodes,
+            str(Path(args.output) / tag / name.replace("=", "")),
+        )
+        for name in args.configs
+        for seed in args.seeds
+    ]
+    results = run_jobs(
+        [Job(run_one, {"job": job}, name=f"{job[0]}/seed{job[2]}") for job in jobs], workers=args.workers, address=args.address
+    ).results
     minutes = (time.time() - start) / 60
 
     by_name = {name: [r for r in results if r["config"] == name] for name in args.configs}
@@ -105,8 +140,10 @@ def main():
         base = kept_mean(kept["paper"])
     else:
         base = None
-    lines = ["| option | per-seed test score | mean ± std over seeds | Δ mean vs paper | train min / run |",
-             "|---|---|---|---|---|"]
+    lines = [
+        "| option | per-seed test score | mean ± std over seeds | Δ mean vs paper | train min / run |",
+        "|---|---|---|---|---|",
+    ]
     for name in CONFIGS:
         if name in kept:  # its Δ against the paper mean of this table
             cells = kept[name].split("|")
@@ -120,12 +157,18 @@ def main():
         runs = by_name[name]
         scores = np.array([r["mean_reward"] for r in runs])
         delta = "" if base is None or name == "paper" else f"{scores.mean() - base:+.1f}"
-        lines.append(f"| {name} | " + ", ".join(f"{s:.1f}" for s in scores) + f" | {scores.mean():.1f} ± {scores.std():.1f} "
-                     f"| {delta} | {np.mean([r['train_seconds'] for r in runs]) / 60:.1f} |")
+        lines.append(
+            f"| {name} | " + ", ".join(f"{s:.1f}" for s in scores) + f" | {scores.mean():.1f} ± {scores.std():.1f} "
+            f"| {delta} | {np.mean([r['train_seconds'] for r in runs]) / 60:.1f} |"
+        )
     if kept:
         cmd += " --configs " + " ".join(args.configs)
-    rerun = (f" This invocation reran {', '.join(f'`{name}`' for name in args.configs)}; the other rows are kept from "
-             "the earlier full run of this table." if kept else "")
+    rerun = (
+        f" This invocation reran {', '.join(f'`{name}`' for name in args.configs)}; the other rows are kept from "
+        "the earlier full run of this table."
+        if kept
+        else ""
+    )
     section = (
         f"<!-- {section_id} -->\n## Ablation on {args.env}, flicker {args.flicker:g}: the R2D2-style options\n\n"
         f"ADRQN with the `sb3-adrqn train` defaults for this env ({args.timesteps} steps, seeds {args.seeds}), each "

@@ -42,8 +42,12 @@ class Timers:
     def __init__(self, model: ADRQN) -> None:
         self.t = dict(predict=0.0, train=0.0, sample=0.0, env_step=0.0)
         self.stats: list[tuple[float, float]] = []
-        for name, obj, attr in (("predict", model, "predict"), ("train", model, "train"),
-                                ("sample", model.replay_buffer, "sample"), ("env_step", model.env, "step")):
+        for name, obj, attr in (
+            ("predict", model, "predict"),
+            ("train", model, "train"),
+            ("sample", model.replay_buffer, "sample"),
+            ("env_step", model.env, "step"),
+        ):
             setattr(obj, attr, self._wrap(name, getattr(obj, attr), model if name == "train" else None))
 
     def _wrap(self, name, fn, model):
@@ -55,6 +59,7 @@ class Timers:
                 values = model.logger.name_to_value
                 self.stats.append((float(values["train/loss"]), float(values["train/q_values"])))
             return out
+
         return wrapped
 
 
@@ -72,10 +77,14 @@ class EvalLog(BaseCallback):
             self.eval_env.seed(self.eval_seed)
             mean, std = evaluate_policy(self.model, self.eval_env, n_eval_episodes=self.episodes, deterministic=True)
             self.eval_wall += time.perf_counter() - start
-            row = dict(t=int(self.num_timesteps), mean=float(mean), std=float(std),
-                       eps=float(getattr(self.model, "exploration_rate", float("nan"))))
+            row = dict(
+                t=int(self.num_timesteps),
+                mean=float(mean),
+                std=float(std),
+                eps=float(getattr(self.model, "exploration_rate", float("nan"))),
+            )
             if self.timers is not None and len(self.timers.stats) > self._seen:
-                chunk = np.array(self.timers.stats[self._seen:])
+                chunk = np.array(self.timers.stats[self._seen :])
                 row.update(loss=float(chunk[:, 0].mean()), q=float(chunk[:, 1].mean()))
                 self._seen = len(self.timers.stats)
             self.evals.append(row)
@@ -104,16 +113,19 @@ def q_drift(model: ADRQN, env_id: str, seed: int, max_steps: int = 500) -> dict:
                 break
         diffs, disagree = [], []
         for t in range(length - 1, len(history)):
-            window = {k: th.cat([h[k] for h in history[t - length + 1:t + 1]])[None] for k in history[0]}
+            window = {k: th.cat([h[k] for h in history[t - length + 1 : t + 1]])[None] for k in history[0]}
             zero_q = q_net.q_values_sequence(window)[0, -1].numpy()
             diffs.append(np.abs(zero_q - carried[t]).mean())
             disagree.append(int(zero_q.argmax() != carried[t].argmax()))
     carried_arr = np.array(carried)
-    return dict(episode_len=len(history), mean_abs_diff=float(np.mean(diffs)) if diffs else None,
-                argmax_disagree=float(np.mean(disagree)) if disagree else None,
-                carried_q_mean=float(carried_arr.max(1).mean()),
-                carried_q_first=float(carried_arr[: length].max(1).mean()),
-                carried_q_last=float(carried_arr[-length:].max(1).mean()))
+    return dict(
+        episode_len=len(history),
+        mean_abs_diff=float(np.mean(diffs)) if diffs else None,
+        argmax_disagree=float(np.mean(disagree)) if disagree else None,
+        carried_q_mean=float(carried_arr.max(1).mean()),
+        carried_q_first=float(carried_arr[:length].max(1).mean()),
+        carried_q_last=float(carried_arr[-length:].max(1).mean()),
+    )
 
 
 def run_adrqn(args, seed: int, kwargs: dict) -> dict:
@@ -126,9 +138,16 @@ def run_adrqn(args, seed: int, kwargs: dict) -> dict:
     model.learn(args.timesteps, callback=callback)
     wall = time.perf_counter() - start
     # evaluate_policy goes through model.predict too: the acting timer includes the evaluations (use --speed).
-    row = dict(evals=callback.evals, wall_s=wall, eval_s=callback.eval_wall, timers=timers.t,
-               n_updates=model._n_updates, lstm=model.policy.lstm_hidden_size,
-               embed=model.policy.action_embedding_dim, steps_per_s=args.timesteps / (wall - callback.eval_wall))
+    row = dict(
+        evals=callback.evals,
+        wall_s=wall,
+        eval_s=callback.eval_wall,
+        timers=timers.t,
+        n_updates=model._n_updates,
+        lstm=model.policy.lstm_hidden_size,
+        embed=model.policy.action_embedding_dim,
+        steps_per_s=args.timesteps / (wall - callback.eval_wall),
+    )
     if args.drift:
         row["drift"] = q_drift(model, args.env, 2000 + seed)
     return row
@@ -177,14 +196,26 @@ def main() -> None:
     for seed in args.seeds:
         row = (run_rppo if args.algo == "rppo" else run_adrqn)(args, seed, kwargs)
         evals = [e["mean"] for e in row["evals"]]
-        row.update(name=args.name, env=args.env, algo=args.algo, base=args.base, kwargs=extra, seed=seed,
-                   timesteps=args.timesteps, n_envs=args.n_envs,
-                   final=evals[-1] if evals else None, best=max(evals) if evals else None)
+        row.update(
+            name=args.name,
+            env=args.env,
+            algo=args.algo,
+            base=args.base,
+            kwargs=extra,
+            seed=seed,
+            timesteps=args.timesteps,
+            n_envs=args.n_envs,
+            final=evals[-1] if evals else None,
+            best=max(evals) if evals else None,
+        )
         with args.results.open("a") as f:
             f.write(json.dumps(row, default=str) + "\n")
         curve = " ".join(f"{e:.0f}" for e in evals)
-        print(f"{args.name} {args.env} seed {seed}: {row['steps_per_s']:.0f} steps/s, wall {row['wall_s']:.0f}s, "
-              f"evals [{curve}]" + (f" drift {row['drift']}" if "drift" in row else ""), flush=True)
+        print(
+            f"{args.name} {args.env} seed {seed}: {row['steps_per_s']:.0f} steps/s, wall {row['wall_s']:.0f}s, "
+            f"evals [{curve}]" + (f" drift {row['drift']}" if "drift" in row else ""),
+            flush=True,
+        )
 
 
 if __name__ == "__main__":

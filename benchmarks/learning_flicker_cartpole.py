@@ -34,19 +34,48 @@ def run_one(job):
     algo, seed, timesteps, flicker, episodes, out = job
     start = time.time()
     if algo in ("adrqn", "ddrqn", "drqn"):
-        res = train(algo=algo, timesteps=timesteps, seed=seed, flicker=flicker, eval_episodes=episodes, output=out,
-                    progress_bar=False, device="cpu")
+        res = train(
+            algo=algo,
+            timesteps=timesteps,
+            seed=seed,
+            flicker=flicker,
+            eval_episodes=episodes,
+            output=out,
+            progress_bar=False,
+            device="cpu",
+        )
         return algo, seed, res["mean_reward"], res["std_reward"], time.time() - start
     env = make_flicker_env("CartPole-v1", flicker_prob=flicker, seed=seed, prev_action=False)
     eval_env = make_flicker_env("CartPole-v1", flicker_prob=flicker, seed=seed + 10_000, prev_action=False)
     if algo == "dqn":  # RL Zoo's CartPole-v1 DQN hyperparameters
-        model = DQN("MlpPolicy", env, learning_rate=2.3e-3, batch_size=64, buffer_size=100_000, learning_starts=1000,
-                    gamma=0.99, target_update_interval=10, train_freq=256, gradient_steps=128,
-                    exploration_fraction=0.16, exploration_final_eps=0.04, policy_kwargs=dict(net_arch=[256, 256]),
-                    seed=seed, device="cpu")
+        model = DQN(
+            "MlpPolicy",
+            env,
+            learning_rate=2.3e-3,
+            batch_size=64,
+            buffer_size=100_000,
+            learning_starts=1000,
+            gamma=0.99,
+            target_update_interval=10,
+            train_freq=256,
+            gradient_steps=128,
+            exploration_fraction=0.16,
+            exploration_final_eps=0.04,
+            policy_kwargs=dict(net_arch=[256, 256]),
+            seed=seed,
+            device="cpu",
+        )
     else:  # RecurrentPPO, sb3-contrib defaults with a 64-unit LSTM
-        model = RecurrentPPO("MlpLstmPolicy", env, n_steps=256, batch_size=64, learning_rate=1e-3,
-                             policy_kwargs=dict(lstm_hidden_size=64), seed=seed, device="cpu")
+        model = RecurrentPPO(
+            "MlpLstmPolicy",
+            env,
+            n_steps=256,
+            batch_size=64,
+            learning_rate=1e-3,
+            policy_kwargs=dict(lstm_hidden_size=64),
+            seed=seed,
+            device="cpu",
+        )
     model.learn(timesteps)
     rewards, _ = evaluate_policy(model, eval_env, n_eval_episodes=episodes, return_episode_rewards=True)
     return algo, seed, float(np.mean(rewards)), float(np.std(rewards)), time.time() - start
@@ -65,8 +94,9 @@ def main():
     parser.add_argument("--no-write", action="store_true")
     args = parser.parse_args()
     jobs = [(a, s, args.timesteps, args.flicker, args.episodes, args.output) for a in args.algos for s in args.seeds]
-    rows = run_jobs([Job(run_one, {"job": job}, name=f"{job[0]}/seed{job[1]}") for job in jobs], workers=args.workers,
-                    address=args.address).results
+    rows = run_jobs(
+        [Job(run_one, {"job": job}, name=f"{job[0]}/seed{job[1]}") for job in jobs], workers=args.workers, address=args.address
+    ).results
     lines = [
         f"| algorithm | per-seed test score (mean of {args.episodes} greedy episodes) | mean ± std over seeds | wall s / run |",
         "|---|---|---|---|",
@@ -78,8 +108,13 @@ def main():
         lines.append(f"| {algo} | {per_seed} | {means.mean():.1f} ± {means.std():.1f} | {np.mean([r[4] for r in mine]):.0f} |")
     table = "\n".join(lines)
     cmd = "python benchmarks/learning_flicker_cartpole.py " + " ".join(
-        [f"--timesteps {args.timesteps}", "--seeds " + " ".join(map(str, args.seeds)), f"--flicker {args.flicker}",
-         f"--episodes {args.episodes}"])
+        [
+            f"--timesteps {args.timesteps}",
+            "--seeds " + " ".join(map(str, args.seeds)),
+            f"--flicker {args.flicker}",
+            f"--episodes {args.episodes}",
+        ]
+    )
     section = (
         f"<!-- {SECTION} -->\n## Flickering CartPole (p = {args.flicker})\n\n"
         f"{args.timesteps} training steps per run, seeds {args.seeds}, evaluation on a separately seeded flickering env.\n"

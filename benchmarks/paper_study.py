@@ -28,8 +28,18 @@ def run_one(job):
     from sb3_adrqn.experiments import train
 
     algo, env, seed, timesteps, flicker, eval_freq, episodes, out = job
-    return train(algo=algo, env=env, flicker=flicker, timesteps=timesteps, seed=seed, eval_freq=eval_freq,
-                 eval_episodes=episodes, output=out, progress_bar=False, device="cpu")
+    return train(
+        algo=algo,
+        env=env,
+        flicker=flicker,
+        timesteps=timesteps,
+        seed=seed,
+        eval_freq=eval_freq,
+        eval_episodes=episodes,
+        output=out,
+        progress_bar=False,
+        device="cpu",
+    )
 
 
 def sweep_one(job):
@@ -61,13 +71,24 @@ def main():
     from sb3_adrqn.experiments import compare, run_name
 
     start = time.time()
-    jobs = [(a, args.env, s, args.timesteps, args.flicker, args.eval_freq, args.episodes, args.output)
-            for a in args.algos for s in args.seeds]
+    jobs = [
+        (a, args.env, s, args.timesteps, args.flicker, args.eval_freq, args.episodes, args.output)
+        for a in args.algos
+        for s in args.seeds
+    ]
     with ray_session(args.address, args.workers):  # one Ray for both rounds
         results = run_jobs([Job(run_one, {"job": job}, name=f"{job[0]}/seed{job[2]}") for job in jobs]).results
         tag = args.env.replace("/", "-")
-        sweep_jobs = [(str(Path(args.output) / run_name(a, args.env, args.flicker, args.seeds[0]) / "model.zip"), args.env,
-                       args.probs, args.sweep_episodes, str(Path(args.output) / f"sweep_{a}_{tag}")) for a in args.algos]
+        sweep_jobs = [
+            (
+                str(Path(args.output) / run_name(a, args.env, args.flicker, args.seeds[0]) / "model.zip"),
+                args.env,
+                args.probs,
+                args.sweep_episodes,
+                str(Path(args.output) / f"sweep_{a}_{tag}"),
+            )
+            for a in args.algos
+        ]
         sweeps = run_jobs([Job(sweep_one, {"job": job}, name=f"sweep/{Path(job[4]).name}") for job in sweep_jobs]).results
     runs = [Path(args.output) / run_name(a, args.env, args.flicker, s) for a in args.algos for s in args.seeds]
     table = compare(runs, output=Path(args.output) / f"compare_{tag}")
@@ -76,23 +97,36 @@ def main():
     figures = Path(args.output) if args.no_write else FIGURES
     figures.mkdir(parents=True, exist_ok=True)
     shutil.copy(Path(args.output) / f"compare_{tag}" / "compare.png", figures / f"curves_{tag}.png")
-    sweep_lines = ["| observation prob | " + " | ".join(a.upper() for a in args.algos) + " |",
-                   "|---|" + "---|" * len(args.algos)]
+    sweep_lines = [
+        "| observation prob | " + " | ".join(a.upper() for a in args.algos) + " |",
+        "|---|" + "---|" * len(args.algos),
+    ]
     for i, row in enumerate(sweeps[0]):
         cells = [f"{sweeps[k][i]['mean_reward']:.2f} ± {sweeps[k][i]['std_reward']:.2f}" for k in range(len(args.algos))]
         sweep_lines.append(f"| {row['observation_prob']:.1f} | " + " | ".join(cells) + " |")
     with open(figures / f"generalize_{tag}.csv", "w") as f:
         f.write("observation_prob," + ",".join(f"{a}_mean,{a}_std" for a in args.algos) + "\n")
         for i, row in enumerate(sweeps[0]):
-            f.write(f"{row['observation_prob']:g}," + ",".join(
-                f"{sweeps[k][i]['mean_reward']:.6g},{sweeps[k][i]['std_reward']:.6g}" for k in range(len(args.algos))) + "\n")
+            f.write(
+                f"{row['observation_prob']:g},"
+                + ",".join(
+                    f"{sweeps[k][i]['mean_reward']:.6g},{sweeps[k][i]['std_reward']:.6g}" for k in range(len(args.algos))
+                )
+                + "\n"
+            )
     per_seed = ["| algorithm | per-seed test score | train minutes / run |", "|---|---|---|"]
     for a in args.algos:
         mine = [r for r in results if r["algo"] == a]
-        per_seed.append(f"| {a.upper()} | " + ", ".join(f"{r['mean_reward']:.2f}" for r in mine)
-                        + f" | {sum(r['train_seconds'] for r in mine) / len(mine) / 60:.1f} |")
-    cmd = (f"python benchmarks/paper_study.py --env {args.env} --timesteps {args.timesteps} --seeds "
-           + " ".join(map(str, args.seeds)) + f" --flicker {args.flicker} --eval-freq {args.eval_freq} --episodes {args.episodes}")
+        per_seed.append(
+            f"| {a.upper()} | "
+            + ", ".join(f"{r['mean_reward']:.2f}" for r in mine)
+            + f" | {sum(r['train_seconds'] for r in mine) / len(mine) / 60:.1f} |"
+        )
+    cmd = (
+        f"python benchmarks/paper_study.py --env {args.env} --timesteps {args.timesteps} --seeds "
+        + " ".join(map(str, args.seeds))
+        + f" --flicker {args.flicker} --eval-freq {args.eval_freq} --episodes {args.episodes}"
+    )
     section_id = f"study-{tag}"
     section = (
         f"<!-- {section_id} -->\n## {args.env}, flicker {args.flicker:g}: DRQN vs DDRQN vs ADRQN\n\n"
@@ -105,7 +139,8 @@ def main():
         + f"\n\nLearning curves (mean over seeds, band = min–max): `docs/figures/curves_{tag}.png`\n\n"
         f"![curves](figures/curves_{tag}.png)\n\n"
         f"Generalisation (seed-{args.seeds[0]} models trained at flicker {args.flicker:g}, tested at each observation "
-        f"probability, {args.sweep_episodes} episodes; `docs/figures/generalize_{tag}.csv`):\n\n" + "\n".join(sweep_lines)
+        f"probability, {args.sweep_episodes} episodes; `docs/figures/generalize_{tag}.csv`):\n\n"
+        + "\n".join(sweep_lines)
         + f"\n<!-- /{section_id} -->\n"
     )
     print(section)

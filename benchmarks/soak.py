@@ -99,14 +99,24 @@ def main():
     parser.add_argument("--no-write", action="store_true")
     args = parser.parse_args()
     section_id = SECTION + ("-prioritized" if args.prioritized else "")
+
     def make(rank):
         return lambda: PrevActionWrapper(EpisodeTag(FlickerObservation(Monitor(gym.make("CartPole-v1")), 0.5), rank))
 
     env = DummyVecEnv([make(rank) for rank in range(args.n_envs)])
     env.seed(0)
-    model = ADRQN("MlpLstmPolicy", env, buffer_size=args.buffer_size, learning_starts=500, train_freq=8, batch_size=32,
-                  target_update_interval=500, policy_kwargs=dict(lstm_hidden_size=32, action_embedding_dim=8), seed=0,
-                  prioritized=args.prioritized)
+    model = ADRQN(
+        "MlpLstmPolicy",
+        env,
+        buffer_size=args.buffer_size,
+        learning_starts=500,
+        train_freq=8,
+        batch_size=32,
+        target_update_interval=500,
+        policy_kwargs=dict(lstm_hidden_size=32, action_embedding_dim=8),
+        seed=0,
+        prioritized=args.prioritized,
+    )
     total = args.cycles * args.buffer_size + args.buffer_size
     soak = Soak(every=max(args.buffer_size // args.n_envs, 1))  # one check per buffer cycle
     start = time.time()
@@ -120,23 +130,31 @@ def main():
         shown.append(soak.rows[-1])
     for steps, mem in shown:
         lines.append(f"| {steps} | {steps / args.buffer_size:.1f} | {mem:.1f} |")
-    summary = (f"{model.num_timesteps} steps ({cycles:.1f} buffer cycles) in {seconds:.0f} s; {soak.checked} sampled windows "
-               f"checked, {soak.bad} invalid; resident memory from the first to the last check: {rss[0]:.1f} → "
-               f"{rss[-1]:.1f} MiB (max {max(rss):.1f}).")
+    summary = (
+        f"{model.num_timesteps} steps ({cycles:.1f} buffer cycles) in {seconds:.0f} s; {soak.checked} sampled windows "
+        f"checked, {soak.bad} invalid; resident memory from the first to the last check: {rss[0]:.1f} → "
+        f"{rss[-1]:.1f} MiB (max {max(rss):.1f})."
+    )
     if args.prioritized:
-        summary += (f" Sum-tree: largest relative gap between the root and the sum of the leaves {soak.max_drift:.1e}; "
-                    f"write-head slots with a priority: {soak.head_with_priority}.")
+        summary += (
+            f" Sum-tree: largest relative gap between the root and the sum of the leaves {soak.max_drift:.1e}; "
+            f"write-head slots with a priority: {soak.head_with_priority}."
+        )
     cmd = f"python benchmarks/soak.py --cycles {args.cycles} --buffer-size {args.buffer_size} --n-envs {args.n_envs}"
     cmd += " --prioritized" if args.prioritized else ""
     title = ", prioritized=True" if args.prioritized else ""
-    section = (f"<!-- {section_id} -->\n## Soak: replay wrap-around (flickering CartPole, n_envs={args.n_envs}{title})\n\n"
-               f"Command:\n\n```bash\n{cmd}\n```\n\n{summary}\n\n" + "\n".join(lines) + f"\n<!-- /{section_id} -->\n")
+    section = (
+        f"<!-- {section_id} -->\n## Soak: replay wrap-around (flickering CartPole, n_envs={args.n_envs}{title})\n\n"
+        f"Command:\n\n```bash\n{cmd}\n```\n\n{summary}\n\n" + "\n".join(lines) + f"\n<!-- /{section_id} -->\n"
+    )
     print(section)
     if not args.no_write:
         write_section(DOC, section_id, section, "Benchmarks")
     if soak.bad or soak.head_with_priority or soak.max_drift > 1e-9:
-        raise SystemExit(f"{soak.bad} invalid windows, {soak.head_with_priority} write-head slots with a priority, "
-                         f"sum-tree drift {soak.max_drift:.1e}")
+        raise SystemExit(
+            f"{soak.bad} invalid windows, {soak.head_with_priority} write-head slots with a priority, "
+            f"sum-tree drift {soak.max_drift:.1e}"
+        )
 
 
 if __name__ == "__main__":

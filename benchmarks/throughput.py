@@ -82,8 +82,16 @@ def time_pair(full, bare, repeats):
 
 
 def adrqn_model(env, seq_len=10, batch=32, buffer_size=20_000, **kwargs):
-    return ADRQN("CnnLstmPolicy", env, sequence_length=seq_len, batch_size=batch, buffer_size=buffer_size,
-                 device="cpu", seed=0, **kwargs)
+    return ADRQN(
+        "CnnLstmPolicy",
+        env,
+        sequence_length=seq_len,
+        batch_size=batch,
+        buffer_size=buffer_size,
+        device="cpu",
+        seed=0,
+        **kwargs,
+    )
 
 
 def adrqn_update_overhead(env, seq_len, batch, repeats, rng, **model_kwargs):
@@ -112,8 +120,15 @@ def adrqn_update_overhead(env, seq_len, batch, repeats, rng, **model_kwargs):
 
 def dqn_update_overhead(repeats, rng, batch=32):
     space = spaces.Box(0, 255, shape=(4, 84, 84), dtype=np.uint8)
-    model = DQN("CnnPolicy", _StackedPongShape(), buffer_size=5_000, batch_size=batch, device="cpu", seed=0,
-                optimize_memory_usage=False)
+    model = DQN(
+        "CnnPolicy",
+        _StackedPongShape(),
+        buffer_size=5_000,
+        batch_size=batch,
+        device="cpu",
+        seed=0,
+        optimize_memory_usage=False,
+    )
     model.set_logger(__import__("stable_baselines3.common.logger", fromlist=["configure"]).configure(None, []))
     buf: ReplayBuffer = model.replay_buffer
     for _ in range(1_000):
@@ -185,11 +200,18 @@ def collection_speed(n_steps, n_envs, rounds=5):
     were), and each reports its median chunk, so that a slow spell of the machine hits all three alike.
     """
     adrqn_env = make_flicker_atari_env("PongNoFrameskip-v4", n_envs=n_envs, seed=0)
-    adrqn = adrqn_model(adrqn_env, buffer_size=max(20_000, 2 * n_steps), learning_starts=0, gradient_steps=0,
-                        train_freq=1)
+    adrqn = adrqn_model(adrqn_env, buffer_size=max(20_000, 2 * n_steps), learning_starts=0, gradient_steps=0, train_freq=1)
     dqn_env = VecFrameStack(make_atari_env("PongNoFrameskip-v4", n_envs=n_envs, seed=0), n_stack=4)
-    dqn = DQN("CnnPolicy", dqn_env, buffer_size=max(20_000, 2 * n_steps), learning_starts=0, gradient_steps=0,
-              train_freq=1, device="cpu", seed=0)
+    dqn = DQN(
+        "CnnPolicy",
+        dqn_env,
+        buffer_size=max(20_000, 2 * n_steps),
+        learning_starts=0,
+        gradient_steps=0,
+        train_freq=1,
+        device="cpu",
+        seed=0,
+    )
     floor_env = make_flicker_atari_env("PongNoFrameskip-v4", n_envs=n_envs, seed=0)
     floor_env.reset()
     rng = np.random.default_rng(0)
@@ -275,8 +297,15 @@ def replay_memory(capacity, rng, buffer_class=RecurrentSequenceReplayBuffer):
     fill_recurrent(buffer, capacity + 10, rng)  # wraps around: every slot written
     fill_seconds = time.perf_counter() - start
     rss = process.memory_info().rss - before
-    arrays = [*buffer.observations.values(), buffer.actions, buffer.rewards, buffer.dones, buffer.timeouts,
-              buffer.terminal_slot, *buffer.terminal_observations.values()]
+    arrays = [
+        *buffer.observations.values(),
+        buffer.actions,
+        buffer.rewards,
+        buffer.dones,
+        buffer.timeouts,
+        buffer.terminal_slot,
+        *buffer.terminal_observations.values(),
+    ]
     if isinstance(buffer, PrioritizedSequenceReplayBuffer):
         arrays.append(buffer.priorities._tree)
     per_transition = sum(a.nbytes for a in arrays) / capacity
@@ -298,22 +327,30 @@ def main():
     env = make_flicker_atari_env("PongNoFrameskip-v4", n_envs=1, seed=0)
     out = []
     device = "cpu"
-    header = (f"Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
-              f"{psutil.virtual_memory().total / 2**30:.0f} GiB, torch {th.__version__} on {device}, "
-              f"{th.get_num_threads()} threads. Date: {time.strftime('%Y-%m-%d')}.")
+    header = (
+        f"Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
+        f"{psutil.virtual_memory().total / 2**30:.0f} GiB, torch {th.__version__} on {device}, "
+        f"{th.get_num_threads()} threads. Date: {time.strftime('%Y-%m-%d')}."
+    )
 
     # 1. Update overhead
     full, net, sample, _ = adrqn_update_overhead(env, 10, 32, repeats, rng)
     p_full, p_net, _, _ = adrqn_update_overhead(env, 10, 32, repeats, rng, prioritized=True)
     dqn_full, dqn_net, _ = dqn_update_overhead(repeats, rng)
     adrqn_macs, dqn_macs = update_macs(10, 32)
-    out += ["### 1. Update overhead (B=32, L=10, 84×84 frames)", "",
-            "| | full update (ms, median) | bare network work (ms, median) | ratio | multiply-adds per update |", "|---|---|---|---|---|",
-            f"| ADRQN `CnnLstmPolicy` | {full * 1e3:.1f} | {net * 1e3:.1f} | {full / net:.3f} | {adrqn_macs / 1e9:.2f} G |",
-            f"| ADRQN `CnnLstmPolicy`, `prioritized=True` | {p_full * 1e3:.1f} | {p_net * 1e3:.1f} | {p_full / p_net:.3f} | {adrqn_macs / 1e9:.2f} G |",
-            f"| SB3 DQN `CnnPolicy` (4 frames) | {dqn_full * 1e3:.1f} | {dqn_net * 1e3:.1f} | {dqn_full / dqn_net:.3f} | {dqn_macs / 1e9:.2f} G |",
-            "", f"Target: ADRQN ratio ≤ 1.15. ADRQN/DQN time per update: {full / dqn_full:.1f}×; "
-            f"multiply-add ratio (inherent cost): {adrqn_macs / dqn_macs:.1f}×.", ""]
+    out += [
+        "### 1. Update overhead (B=32, L=10, 84×84 frames)",
+        "",
+        "| | full update (ms, median) | bare network work (ms, median) | ratio | multiply-adds per update |",
+        "|---|---|---|---|---|",
+        f"| ADRQN `CnnLstmPolicy` | {full * 1e3:.1f} | {net * 1e3:.1f} | {full / net:.3f} | {adrqn_macs / 1e9:.2f} G |",
+        f"| ADRQN `CnnLstmPolicy`, `prioritized=True` | {p_full * 1e3:.1f} | {p_net * 1e3:.1f} | {p_full / p_net:.3f} | {adrqn_macs / 1e9:.2f} G |",
+        f"| SB3 DQN `CnnPolicy` (4 frames) | {dqn_full * 1e3:.1f} | {dqn_net * 1e3:.1f} | {dqn_full / dqn_net:.3f} | {dqn_macs / 1e9:.2f} G |",
+        "",
+        f"Target: ADRQN ratio ≤ 1.15. ADRQN/DQN time per update: {full / dqn_full:.1f}×; "
+        f"multiply-add ratio (inherent cost): {adrqn_macs / dqn_macs:.1f}×.",
+        "",
+    ]
 
     # 2. Collection speed
     n_collect = 300 if quick else 4_000
@@ -326,30 +363,41 @@ def main():
     def rest(sps, net_ms):
         return 1e3 / sps - net_ms - floor_ms
 
-    out += ["### 2. Collection speed on PongNoFrameskip-v4 (1 env)", "",
-            "| | acting loop steps/s | vs DQN | ms per step | of which network forward | of which env | the rest (ours / SB3's loop) |",
-            "|---|---|---|---|---|---|---|",
-            f"| ADRQN (policy + LSTM state, ε-greedy, buffer add; flickering Pong, p = 0.5) | {speeds['adrqn']:.0f} | {speeds['adrqn'] / speeds['dqn']:.2f}× "
-            f"| {1e3 / speeds['adrqn']:.2f} | {adrqn_net:.2f} | {floor_ms:.2f} | {rest(speeds['adrqn'], adrqn_net):.2f} |",
-            f"| SB3 DQN `CnnPolicy`, 4 stacked frames | {speeds['dqn']:.0f} | 1.00× | {1e3 / speeds['dqn']:.2f} | {dqn_net_ms:.2f} "
-            f"| {floor_ms:.2f} | {rest(speeds['dqn'], dqn_net_ms):.2f} |",
-            f"| floor: preprocessed env, random actions | {speeds['floor']:.0f} | {speeds['floor'] / speeds['dqn']:.2f}× | {floor_ms:.2f} | – | {floor_ms:.2f} | – |",
-            "", f"Target: ADRQN ≥ 0.8× DQN. End-to-end training at train_freq 4: ADRQN {adrqn_train:.1f} steps/s, "
-            f"DQN {dqn_train:.1f} steps/s ({adrqn_train / dqn_train:.2f}×); the networks' multiply-add ratio per update "
-            f"is {adrqn_macs / dqn_macs:.1f}×, so a ratio near 1/{adrqn_macs / dqn_macs:.0f} is the model's inherent cost.", ""]
+    out += [
+        "### 2. Collection speed on PongNoFrameskip-v4 (1 env)",
+        "",
+        "| | acting loop steps/s | vs DQN | ms per step | of which network forward | of which env | the rest (ours / SB3's loop) |",
+        "|---|---|---|---|---|---|---|",
+        f"| ADRQN (policy + LSTM state, ε-greedy, buffer add; flickering Pong, p = 0.5) | {speeds['adrqn']:.0f} | {speeds['adrqn'] / speeds['dqn']:.2f}× "
+        f"| {1e3 / speeds['adrqn']:.2f} | {adrqn_net:.2f} | {floor_ms:.2f} | {rest(speeds['adrqn'], adrqn_net):.2f} |",
+        f"| SB3 DQN `CnnPolicy`, 4 stacked frames | {speeds['dqn']:.0f} | 1.00× | {1e3 / speeds['dqn']:.2f} | {dqn_net_ms:.2f} "
+        f"| {floor_ms:.2f} | {rest(speeds['dqn'], dqn_net_ms):.2f} |",
+        f"| floor: preprocessed env, random actions | {speeds['floor']:.0f} | {speeds['floor'] / speeds['dqn']:.2f}× | {floor_ms:.2f} | – | {floor_ms:.2f} | – |",
+        "",
+        f"Target: ADRQN ≥ 0.8× DQN. End-to-end training at train_freq 4: ADRQN {adrqn_train:.1f} steps/s, "
+        f"DQN {dqn_train:.1f} steps/s ({adrqn_train / dqn_train:.2f}×); the networks' multiply-add ratio per update "
+        f"is {adrqn_macs / dqn_macs:.1f}×, so a ratio near 1/{adrqn_macs / dqn_macs:.0f} is the model's inherent cost.",
+        "",
+    ]
 
     # 3–4. Replay memory and sampling
     buffer, per_transition, frame_part, rss, fill_s = replay_memory(capacity, rng)
     sample_full = timeit(lambda: buffer.sample(32), 50)
-    out += [f"### 3–4. Replay memory and sampling ({capacity:,} transitions, one env)", "",
-            "| | value |", "|---|---|",
-            f"| bytes per transition (all arrays) | {per_transition:,.0f} |",
-            f"| of which the frame | {frame_part:,.0f} (one uint8 frame: 7,056) |",
-            f"| ratio to one frame | {per_transition / 7056:.4f} |",
-            f"| resident memory of the full buffer | {rss / 2**30:.2f} GiB ({rss / capacity:,.0f} B per transition) |",
-            f"| time to fill it through `add` | {fill_s:.1f} s |",
-            f"| sample 32 windows of 10 | {sample_full * 1e3:.2f} ms = {sample_full / full * 100:.1f}% of one update |",
-            "", "Targets: ≤ 1.1× one frame plus the small per-transition fields; sampling ≤ 10% of one update.", ""]
+    out += [
+        f"### 3–4. Replay memory and sampling ({capacity:,} transitions, one env)",
+        "",
+        "| | value |",
+        "|---|---|",
+        f"| bytes per transition (all arrays) | {per_transition:,.0f} |",
+        f"| of which the frame | {frame_part:,.0f} (one uint8 frame: 7,056) |",
+        f"| ratio to one frame | {per_transition / 7056:.4f} |",
+        f"| resident memory of the full buffer | {rss / 2**30:.2f} GiB ({rss / capacity:,.0f} B per transition) |",
+        f"| time to fill it through `add` | {fill_s:.1f} s |",
+        f"| sample 32 windows of 10 | {sample_full * 1e3:.2f} ms = {sample_full / full * 100:.1f}% of one update |",
+        "",
+        "Targets: ≤ 1.1× one frame plus the small per-transition fields; sampling ≤ 10% of one update.",
+        "",
+    ]
     buffer = None  # release the 2.6 GiB before the next buffer
     gc.collect()
 
@@ -358,34 +406,49 @@ def main():
     p_sample = timeit(lambda: buffer.sample(32, beta=0.5), 50)
     indices = buffer.sample(32).indices
     p_update = timeit(lambda: buffer.update_priorities(indices, rng.random(32)), 50)
-    out += [f"### 4b. Prioritised replay (`prioritized=True`, {capacity:,} transitions)", "",
-            "| | value |", "|---|---|",
-            f"| bytes per transition (all arrays, sum-tree included) | {p_per_transition:,.0f} ({p_per_transition / 7056:.4f}× one frame) |",
-            f"| resident memory of the full buffer | {p_rss / 2**30:.2f} GiB |",
-            f"| time to fill it through `add` | {p_fill_s:.1f} s |",
-            f"| sample 32 windows of 10 by priority | {p_sample * 1e3:.2f} ms = {p_sample / p_full * 100:.1f}% of one prioritised update |",
-            f"| update the 32 priorities | {p_update * 1e3:.2f} ms = {p_update / p_full * 100:.2f}% of one prioritised update |",
-            f"| sampling + priority update vs uniform sampling | {(p_sample + p_update) / sample_full:.1f}× |",
-            "", "Target (sampling ≤ 10% of one update) with the sum-tree on.", ""]
+    out += [
+        f"### 4b. Prioritised replay (`prioritized=True`, {capacity:,} transitions)",
+        "",
+        "| | value |",
+        "|---|---|",
+        f"| bytes per transition (all arrays, sum-tree included) | {p_per_transition:,.0f} ({p_per_transition / 7056:.4f}× one frame) |",
+        f"| resident memory of the full buffer | {p_rss / 2**30:.2f} GiB |",
+        f"| time to fill it through `add` | {p_fill_s:.1f} s |",
+        f"| sample 32 windows of 10 by priority | {p_sample * 1e3:.2f} ms = {p_sample / p_full * 100:.1f}% of one prioritised update |",
+        f"| update the 32 priorities | {p_update * 1e3:.2f} ms = {p_update / p_full * 100:.2f}% of one prioritised update |",
+        f"| sampling + priority update vs uniform sampling | {(p_sample + p_update) / sample_full:.1f}× |",
+        "",
+        "Target (sampling ≤ 10% of one update) with the sum-tree on.",
+        "",
+    ]
     buffer = None
     gc.collect()
 
     # 5. Scaling
-    out += ["### 5. Scaling", "", "| L | B | full update (ms) | bare network (ms) | ratio | sampling (ms) | multiply-adds |",
-            "|---|---|---|---|---|---|---|"]
+    out += [
+        "### 5. Scaling",
+        "",
+        "| L | B | full update (ms) | bare network (ms) | ratio | sampling (ms) | multiply-adds |",
+        "|---|---|---|---|---|---|---|",
+    ]
     grid = [(5, 32), (10, 32), (20, 32), (40, 32), (10, 16), (10, 64)] if not quick else [(5, 8), (10, 8)]
     for seq_len, batch in grid:
         f_, n_, s_, _ = adrqn_update_overhead(env, seq_len, batch, max(2, repeats - 4), rng)
         macs, _ = update_macs(seq_len, batch)
-        out.append(f"| {seq_len} | {batch} | {f_ * 1e3:.0f} | {n_ * 1e3:.0f} | {f_ / n_:.3f} | {s_ * 1e3:.2f} | {macs / 1e9:.1f} G |")
+        out.append(
+            f"| {seq_len} | {batch} | {f_ * 1e3:.0f} | {n_ * 1e3:.0f} | {f_ / n_:.3f} | {s_ * 1e3:.2f} | {macs / 1e9:.1f} G |"
+        )
     out += ["", "| n_envs | ADRQN acting steps/s | DQN acting steps/s | ratio | floor |", "|---|---|---|---|---|"]
-    for n_envs in ([1, 4, 8] if not quick else [1, 2]):
+    for n_envs in [1, 4, 8] if not quick else [1, 2]:
         sp = collection_speed(n_collect, n_envs)
         out.append(f"| {n_envs} | {sp['adrqn']:.0f} | {sp['dqn']:.0f} | {sp['adrqn'] / sp['dqn']:.2f}× | {sp['floor']:.0f} |")
 
     cmd = "python benchmarks/throughput.py" + (" --quick" if quick else "")
-    section = (f"<!-- {SECTION} -->\n## Throughput and memory (CPU)\n\n{header}\n\nCommand:\n\n```bash\n{cmd}\n```\n\n"
-               + "\n".join(out) + f"\n<!-- /{SECTION} -->\n")
+    section = (
+        f"<!-- {SECTION} -->\n## Throughput and memory (CPU)\n\n{header}\n\nCommand:\n\n```bash\n{cmd}\n```\n\n"
+        + "\n".join(out)
+        + f"\n<!-- /{SECTION} -->\n"
+    )
     print(section)
     if not args.no_write:
         write_section(DOC, SECTION, section, "Benchmarks")

@@ -122,9 +122,7 @@ def _describe(annotation: Any) -> str:
     return text.replace("<class '", "").replace("'>", "")
 
 
-def _check_keys(
-    given: dict[str, Any], signature: inspect.Signature, where: str, skip: tuple[str, ...] = ()
-) -> dict[str, Any]:
+def _check_keys(given: dict[str, Any], signature: inspect.Signature, where: str, skip: tuple[str, ...] = ()) -> dict[str, Any]:
     """Check names and JSON types of ``given`` against ``signature``; tuples for tuple-typed keywords."""
     params = {name: p for name, p in signature.parameters.items() if name not in skip and p.kind is not p.VAR_KEYWORD}
     checked = {}
@@ -166,7 +164,9 @@ def check_hyperparams(algo_class: type, hyperparams: Any) -> dict[str, Any]:
         # The three policy aliases take RecurrentDQNPolicy's keywords (they only change the default extractor).
         signature = inspect.signature(RecurrentDQNPolicy.__init__)
         checked["policy_kwargs"] = _check_keys(
-            checked["policy_kwargs"], signature, "policy_kwargs key",
+            checked["policy_kwargs"],
+            signature,
+            "policy_kwargs key",
             ("self", "observation_space", "action_space", "lr_schedule"),
         )
     return checked
@@ -175,9 +175,24 @@ def check_hyperparams(algo_class: type, hyperparams: Any) -> dict[str, Any]:
 #: Hyperparameters that a resumed run can change: SB3's ``load(custom_objects=...)`` replaces them before the model is
 #: set up, and nothing saved (weights, replay buffer, spaces) depends on them.
 RESUME_APPLICABLE = (
-    "learning_rate", "exploration_fraction", "exploration_initial_eps", "exploration_final_eps", "target_update_interval",
-    "gamma", "batch_size", "gradient_steps", "train_freq", "max_grad_norm", "tau", "learning_starts", "loss", "double_q",
-    "n_steps", "priority_beta", "priority_eta", "stats_window_size",
+    "learning_rate",
+    "exploration_fraction",
+    "exploration_initial_eps",
+    "exploration_final_eps",
+    "target_update_interval",
+    "gamma",
+    "batch_size",
+    "gradient_steps",
+    "train_freq",
+    "max_grad_norm",
+    "tau",
+    "learning_starts",
+    "loss",
+    "double_q",
+    "n_steps",
+    "priority_beta",
+    "priority_eta",
+    "stats_window_size",
 )
 
 

@@ -61,8 +61,12 @@ def _parser() -> argparse.ArgumentParser:
     tr.add_argument("--prev-reward", action="store_true", help="feed the previous reward beside the previous action")
     tr.add_argument("--output", default="runs", help="folder for the run folders (model, logs, results)")
     tr.add_argument("--device", default="auto")
-    tr.add_argument("--hyperparams", type=_json_object, default={},
-                    help='JSON overrides of the algorithm\'s keywords, e.g. \'{"learning_rate": 3e-4}\'')
+    tr.add_argument(
+        "--hyperparams",
+        type=_json_object,
+        default={},
+        help="JSON overrides of the algorithm's keywords, e.g. '{\"learning_rate\": 3e-4}'",
+    )
     tr.add_argument("--no-progress-bar", action="store_true")
     tr.add_argument("--verbose", type=int, default=0)
 
@@ -104,10 +108,22 @@ def _model_env(args: argparse.Namespace) -> None:
 def _run(args: argparse.Namespace) -> None:
     if args.command == "train":
         results = experiments.train(
-            algo=args.algo, env=args.env, flicker=args.flicker, timesteps=args.timesteps, seed=args.seed,
-            n_envs=args.n_envs, eval_episodes=args.eval_episodes, output=args.output, device=args.device,
-            hyperparams=args.hyperparams, progress_bar=not args.no_progress_bar, verbose=args.verbose,
-            eval_freq=args.eval_freq, checkpoint_freq=args.checkpoint_freq, resume=args.resume, prev_reward=args.prev_reward,
+            algo=args.algo,
+            env=args.env,
+            flicker=args.flicker,
+            timesteps=args.timesteps,
+            seed=args.seed,
+            n_envs=args.n_envs,
+            eval_episodes=args.eval_episodes,
+            output=args.output,
+            device=args.device,
+            hyperparams=args.hyperparams,
+            progress_bar=not args.no_progress_bar,
+            verbose=args.verbose,
+            eval_freq=args.eval_freq,
+            checkpoint_freq=args.checkpoint_freq,
+            resume=args.resume,
+            prev_reward=args.prev_reward,
             overwrite=args.overwrite,
         )
         print(
@@ -119,10 +135,19 @@ def _run(args: argparse.Namespace) -> None:
         print(f"model saved to {results['model_path']}")
     elif args.command == "evaluate":
         _model_env(args)
-        res = experiments.evaluate(args.model, env=args.env, flicker=args.flicker, episodes=args.episodes,
-                                   epsilon=args.epsilon, seed=args.seed, device=args.device)
-        print(f"{args.model} on {args.env} (flicker {args.flicker:g}, ε={args.epsilon:g}): "
-              f"{res['mean_reward']:.2f} ± {res['std_reward']:.2f} over {args.episodes} episodes")
+        res = experiments.evaluate(
+            args.model,
+            env=args.env,
+            flicker=args.flicker,
+            episodes=args.episodes,
+            epsilon=args.epsilon,
+            seed=args.seed,
+            device=args.device,
+        )
+        print(
+            f"{args.model} on {args.env} (flicker {args.flicker:g}, ε={args.epsilon:g}): "
+            f"{res['mean_reward']:.2f} ± {res['std_reward']:.2f} over {args.episodes} episodes"
+        )
         if args.csv:
             lines = ["episode,reward,length"] + [
                 f"{i},{r:.6g},{n}" for i, (r, n) in enumerate(zip(res["episode_rewards"], res["episode_lengths"], strict=True))
@@ -132,8 +157,15 @@ def _run(args: argparse.Namespace) -> None:
             write_text_atomic(args.json, json.dumps(res, indent=2))
     elif args.command == "generalize":
         _model_env(args)
-        rows = experiments.generalize(args.model, env=args.env, probs=args.probs, episodes=args.episodes,
-                                      seed=args.seed, output=args.output, device=args.device)
+        rows = experiments.generalize(
+            args.model,
+            env=args.env,
+            probs=args.probs,
+            episodes=args.episodes,
+            seed=args.seed,
+            output=args.output,
+            device=args.device,
+        )
         for row in rows:
             print(f"observation prob {row['observation_prob']:.2f}: {row['mean_reward']:.2f} ± {row['std_reward']:.2f}")
     elif args.command == "compare":
@@ -166,8 +198,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{PROG}: interrupted", file=sys.stderr)
         return 130
     except Exception as exc:  # a bug rather than a mistake: still one line, with the way to the traceback
-        print(f"{PROG}: error: unexpected {type(exc).__name__}: {_one_line(exc)} (run with --debug for the traceback; "
-              "please report it)", file=sys.stderr)
+        print(
+            f"{PROG}: error: unexpected {type(exc).__name__}: {_one_line(exc)} (run with --debug for the traceback; "
+            "please report it)",
+            file=sys.stderr,
+        )
         traceback.clear_frames(exc.__traceback__)
         return 1
     finally:

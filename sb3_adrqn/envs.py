@@ -131,8 +131,9 @@ def make_flicker_atari_env(
     make_kwargs.update(env_kwargs or {})
 
     def wrap(env: gym.Env) -> gym.Env:
-        env = AtariWrapper(env, noop_max=noop_max, frame_skip=frame_skip, terminal_on_life_loss=terminal_on_life_loss,
-                           clip_reward=clip_reward)
+        env = AtariWrapper(
+            env, noop_max=noop_max, frame_skip=frame_skip, terminal_on_life_loss=terminal_on_life_loss, clip_reward=clip_reward
+        )
         return pomdp(env)
 
     return make_vec_env(env_id, n_envs=n_envs, seed=seed, env_kwargs=make_kwargs, wrapper_class=wrap, **vec_env_kwargs)
@@ -245,8 +246,12 @@ class TMaze(gym.Env):
 
     def get_state(self) -> dict[str, Any]:
         """The running episode (position, cue, step count, random generator) as JSON-able data."""
-        return {"position": self.position, "cue": self.cue, "steps": self.steps,
-                "np_random": self.np_random.bit_generator.state}
+        return {
+            "position": self.position,
+            "cue": self.cue,
+            "steps": self.steps,
+            "np_random": self.np_random.bit_generator.state,
+        }
 
     def set_state(self, state: dict[str, Any]) -> None:
         """Restore a state of :meth:`get_state`."""

@@ -59,8 +59,9 @@ MINATAR_DEFAULTS: dict[str, Any] = dict(
     target_update_interval=1_000,
     exploration_fraction=0.2,
     exploration_final_eps=0.02,
-    policy_kwargs=dict(features_extractor_kwargs=dict(conv_layers=[(16, 3, 1)]), lstm_hidden_size=128,
-                       action_embedding_dim=32),
+    policy_kwargs=dict(
+        features_extractor_kwargs=dict(conv_layers=[(16, 3, 1)]), lstm_hidden_size=128, action_embedding_dim=32
+    ),
 )
 #: Defaults for Atari: the paper's network; SB3-DQN-Atari-like schedule (see paper_hyperparameters for the paper's).
 ATARI_DEFAULTS: dict[str, Any] = dict(
@@ -86,23 +87,47 @@ def env_kind(env_id: str) -> str:
     return "vector"
 
 
-def make_env(env_id: str, n_envs: int = 1, flicker: float = 0.5, seed: int | None = None, prev_action: bool = True,
-             training: bool = True, prev_reward: bool = False, **vec_env_kwargs: Any) -> VecEnv:
+def make_env(
+    env_id: str,
+    n_envs: int = 1,
+    flicker: float = 0.5,
+    seed: int | None = None,
+    prev_action: bool = True,
+    training: bool = True,
+    prev_reward: bool = False,
+    **vec_env_kwargs: Any,
+) -> VecEnv:
     """The flickering POMDP for ``env_id``: Atari through the paper's pipeline (rewards clipped only when
     ``training``), MinAtar through ``BinaryToImage``, anything else through the flicker wrapper alone.
     ``prev_reward`` adds the previous reward beside the previous action."""
     kind = env_kind(env_id)
     if kind == "atari":
-        return make_flicker_atari_env(env_id, n_envs=n_envs, flicker_prob=flicker, seed=seed, prev_action=prev_action,
-                                      clip_reward=training, prev_reward=prev_reward, **vec_env_kwargs)
+        return make_flicker_atari_env(
+            env_id,
+            n_envs=n_envs,
+            flicker_prob=flicker,
+            seed=seed,
+            prev_action=prev_action,
+            clip_reward=training,
+            prev_reward=prev_reward,
+            **vec_env_kwargs,
+        )
     if kind == "minatar":
         from stable_baselines3.common.env_util import make_vec_env
 
         inner = pomdp_wrapper(flicker, prev_action, prev_reward=prev_reward)
-        return make_vec_env(env_id, n_envs=n_envs, seed=seed, wrapper_class=lambda e: inner(BinaryToImage(e)),
-                            **vec_env_kwargs)
-    return make_flicker_env(env_id, n_envs=n_envs, flicker_prob=flicker, seed=seed, prev_action=prev_action,
-                            prev_reward=prev_reward, **vec_env_kwargs)
+        return make_vec_env(
+            env_id, n_envs=n_envs, seed=seed, wrapper_class=lambda e: inner(BinaryToImage(e)), **vec_env_kwargs
+        )
+    return make_flicker_env(
+        env_id,
+        n_envs=n_envs,
+        flicker_prob=flicker,
+        seed=seed,
+        prev_action=prev_action,
+        prev_reward=prev_reward,
+        **vec_env_kwargs,
+    )
 
 
 def uses_prev_reward(model: ADRQN) -> bool:
@@ -161,8 +186,11 @@ def latest_checkpoint(run_dir: Path) -> tuple[Path, Path | None] | None:
             continue
         buffer = run_dir / "checkpoints" / f"model_replay_buffer_{steps}_steps.pkl"
         if not buffer.exists():
-            warnings.warn(f"skipping the checkpoint {path}: its replay buffer {buffer.name} is missing (the run stopped "
-                          "while saving it?)", stacklevel=2)
+            warnings.warn(
+                f"skipping the checkpoint {path}: its replay buffer {buffer.name} is missing (the run stopped "
+                "while saving it?)",
+                stacklevel=2,
+            )
         else:
             try:
                 buffer_file.verify_file(buffer)
@@ -174,7 +202,8 @@ def latest_checkpoint(run_dir: Path) -> tuple[Path, Path | None] | None:
         warnings.warn(
             f"no checkpoint of {run_dir} has a replay buffer that verifies: continuing from {model_only} WITHOUT a "
             "replay buffer (learning waits until the new one holds learning_starts transitions again; the run will "
-            "not match an uninterrupted one)", stacklevel=2,
+            "not match an uninterrupted one)",
+            stacklevel=2,
         )
         return model_only, None
     return None
@@ -234,8 +263,10 @@ def _resume_monitor_logs(monitor_dir: Path, venv: VecEnv, episode_counts: list[i
         t_start = float(json.loads(header[0][1:])["t_start"])
         if episode_counts is not None:
             if episode_counts[rank] > len(rows):
-                warnings.warn(f"{path} has {len(rows)} episodes, the checkpoint's env snapshot {episode_counts[rank]}: "
-                              "the log was written by another run; it is kept as it is")
+                warnings.warn(
+                    f"{path} has {len(rows)} episodes, the checkpoint's env snapshot {episode_counts[rank]}: "
+                    "the log was written by another run; it is kept as it is"
+                )
             keep = rows[: episode_counts[rank]]
         else:
             column = header[1].strip().split(",").index("t")
@@ -327,8 +358,11 @@ def train(
     if resume:
         checkpoint = latest_checkpoint(run_dir) if run_dir.is_dir() else None
         if checkpoint is None:
-            where = f"{run_dir} has no checkpoint (checkpoints/model_<N>_steps.zip)" if run_dir.is_dir() else \
-                f"there is no run folder {run_dir}"
+            where = (
+                f"{run_dir} has no checkpoint (checkpoints/model_<N>_steps.zip)"
+                if run_dir.is_dir()
+                else f"there is no run folder {run_dir}"
+            )
             raise UsageError(f"--resume: {where}; train without --resume (with --checkpoint-freq N to save checkpoints)")
         try:
             saved, _, _ = load_from_zip_file(checkpoint[0], load_data=True, device="cpu")
@@ -336,10 +370,16 @@ def train(
             raise UsageError(f"cannot read the checkpoint {checkpoint[0]}: {exc}") from exc
         custom_objects = check_resume_hyperparams(overrides, saved or {})
         # A resumed run appends to its Monitor logs instead of overwriting them.
-        train_env = make_env(env, **env_kwargs, monitor_dir=str(run_dir / "monitor"),
-                             monitor_kwargs=dict(override_existing=False))
-        model = algo_class.load(checkpoint[0], env=train_env, device=device, tensorboard_log=str(run_dir / "tb"),
-                                custom_objects=custom_objects or None)
+        train_env = make_env(
+            env, **env_kwargs, monitor_dir=str(run_dir / "monitor"), monitor_kwargs=dict(override_existing=False)
+        )
+        model = algo_class.load(
+            checkpoint[0],
+            env=train_env,
+            device=device,
+            tensorboard_log=str(run_dir / "tb"),
+            custom_objects=custom_objects or None,
+        )
         if checkpoint[1] is not None:
             model.load_replay_buffer(checkpoint[1])
         resume_state = model._resume_state
@@ -369,19 +409,35 @@ def train(
         model.tensorboard_log = str(run_dir / "tb")
     callbacks = []
     if eval_freq > 0:
-        eval_env = make_env(env, n_envs=1, flicker=flicker, seed=seed + 20_000, prev_action=uses_action, training=False,
-                            prev_reward=prev_reward)
+        eval_env = make_env(
+            env,
+            n_envs=1,
+            flicker=flicker,
+            seed=seed + 20_000,
+            prev_action=uses_action,
+            training=False,
+            prev_reward=prev_reward,
+        )
         if isinstance(model.get_env(), VecTransposeImage):  # as SB3 did for the training env
             eval_env = VecTransposeImage(eval_env)
-        evaluation = SeededEvalCallback(seed + 20_000, eval_env, eval_freq=max(eval_freq // n_envs, 1),
-                                        n_eval_episodes=eval_episodes, log_path=str(run_dir),
-                                        best_model_save_path=str(run_dir), verbose=0)
+        evaluation = SeededEvalCallback(
+            seed + 20_000,
+            eval_env,
+            eval_freq=max(eval_freq // n_envs, 1),
+            n_eval_episodes=eval_episodes,
+            log_path=str(run_dir),
+            best_model_save_path=str(run_dir),
+            verbose=0,
+        )
         if checkpoint is not None:
             _restore_evaluations(evaluation, run_dir / "evaluations.npz", model.num_timesteps)
         callbacks.append(evaluation)
     if checkpoint_freq > 0:
-        callbacks.append(CheckpointCallback(max(checkpoint_freq // n_envs, 1), str(run_dir / "checkpoints"),
-                                            name_prefix="model", save_replay_buffer=True))
+        callbacks.append(
+            CheckpointCallback(
+                max(checkpoint_freq // n_envs, 1), str(run_dir / "checkpoints"), name_prefix="model", save_replay_buffer=True
+            )
+        )
     for callback in callbacks:  # a resumed run evaluates and checkpoints at the same steps as an uninterrupted one
         callback.n_calls = model.num_timesteps // n_envs
     start = time.time()
@@ -393,9 +449,16 @@ def train(
 
     test = evaluate(model_path, env=env, flicker=flicker, episodes=eval_episodes, seed=seed + 10_000, device=device)
     results = dict(
-        algo=algo, env=env, flicker=flicker, timesteps=int(model.num_timesteps), seed=seed,
-        eval_episodes=eval_episodes, mean_reward=test["mean_reward"], std_reward=test["std_reward"],
-        train_seconds=round(train_seconds, 1), model_path=str(model_path),
+        algo=algo,
+        env=env,
+        flicker=flicker,
+        timesteps=int(model.num_timesteps),
+        seed=seed,
+        eval_episodes=eval_episodes,
+        mean_reward=test["mean_reward"],
+        std_reward=test["std_reward"],
+        train_seconds=round(train_seconds, 1),
+        model_path=str(model_path),
         resumed_from=str(checkpoint[0]) if checkpoint else None,
     )
     write_text_atomic(run_dir / "results.json", json.dumps(results, indent=2))
@@ -460,22 +523,30 @@ def evaluate(
     check_env_id(env)
     model = model_path if isinstance(model_path, ADRQN) else load_model(model_path, device)
     uses_action = model.policy.action_input != "none"
-    venv = make_env(env, n_envs=1, flicker=flicker, seed=seed, prev_action=uses_action, training=False,
-                    prev_reward=uses_prev_reward(model))
+    venv = make_env(
+        env, n_envs=1, flicker=flicker, seed=seed, prev_action=uses_action, training=False, prev_reward=uses_prev_reward(model)
+    )
     venv = _check_model_env(model, venv, env, flicker, "the model" if isinstance(model_path, ADRQN) else str(model_path))
     np.random.seed(seed)
     saved_rate = model.exploration_rate
     model.exploration_rate = epsilon
     try:
-        rewards, lengths = evaluate_policy(model, venv, n_eval_episodes=episodes, deterministic=epsilon == 0.0,
-                                           return_episode_rewards=True)
+        rewards, lengths = evaluate_policy(
+            model, venv, n_eval_episodes=episodes, deterministic=epsilon == 0.0, return_episode_rewards=True
+        )
     finally:
         model.exploration_rate = saved_rate
         venv.close()
     return dict(
-        model=str(model_path) if not isinstance(model_path, ADRQN) else None, env=env, flicker=flicker,
-        episodes=episodes, epsilon=epsilon, seed=seed, mean_reward=float(np.mean(rewards)),
-        std_reward=float(np.std(rewards)), episode_rewards=[float(r) for r in rewards],
+        model=str(model_path) if not isinstance(model_path, ADRQN) else None,
+        env=env,
+        flicker=flicker,
+        episodes=episodes,
+        epsilon=epsilon,
+        seed=seed,
+        mean_reward=float(np.mean(rewards)),
+        std_reward=float(np.std(rewards)),
+        episode_rewards=[float(r) for r in rewards],
         episode_lengths=[int(n) for n in lengths],
     )
 
@@ -615,11 +686,16 @@ def _band(ax: Any, curves: list[tuple[np.ndarray, np.ndarray]], label: str, poin
     grid = np.linspace(first, last, points) if last > first else np.array([first])
     ys = np.array([np.interp(grid, x, y) for x, y in curves])
     n = len(curves)
-    line = ax.plot(grid, ys.mean(axis=0), marker="o" if grid.size == 1 else None,
-                   label=f"{label}: mean ± std over {n} seeds" if n > 1 else f"{label}: 1 seed")[0]
+    line = ax.plot(
+        grid,
+        ys.mean(axis=0),
+        marker="o" if grid.size == 1 else None,
+        label=f"{label}: mean ± std over {n} seeds" if n > 1 else f"{label}: 1 seed",
+    )[0]
     if n > 1:
-        ax.fill_between(grid, ys.mean(axis=0) - ys.std(axis=0), ys.mean(axis=0) + ys.std(axis=0), alpha=0.2,
-                        color=line.get_color())
+        ax.fill_between(
+            grid, ys.mean(axis=0) - ys.std(axis=0), ys.mean(axis=0) + ys.std(axis=0), alpha=0.2, color=line.get_color()
+        )
 
 
 def compare(run_dirs: list[str | Path], output: str | Path = "compare", points: int = 50) -> str:
@@ -637,12 +713,15 @@ def compare(run_dirs: list[str | Path], output: str | Path = "compare", points: 
     for run, meta in metas.items():
         groups.setdefault((meta["env"], meta["flicker"], meta["algo"]), []).append(run)
     settings = sorted({(env, flicker) for env, flicker, _ in groups})
-    panels = (("greedy evaluations", "mean greedy score", _evaluation_curve),
-              ("training episodes (ε-greedy), smoothed over 10 episodes", "episode return", _training_curve))
+    panels = (
+        ("greedy evaluations", "mean greedy score", _evaluation_curve),
+        ("training episodes (ε-greedy), smoothed over 10 episodes", "episode return", _training_curve),
+    )
     fig, axes = plt.subplots(2, len(settings), figsize=(5.5 * len(settings), 7), squeeze=False)
     for column, (env, flicker) in enumerate(settings):
-        members = sorted((algo, runs) for (g_env, g_flicker, algo), runs in groups.items()
-                         if (g_env, g_flicker) == (env, flicker))
+        members = sorted(
+            (algo, runs) for (g_env, g_flicker, algo), runs in groups.items() if (g_env, g_flicker) == (env, flicker)
+        )
         names = ", ".join(algo.upper() for algo, _ in members)
         for row, (panel, ylabel, read_curve) in enumerate(panels):
             ax = axes[row][column]
@@ -658,8 +737,15 @@ def compare(run_dirs: list[str | Path], output: str | Path = "compare", points: 
             if drawn:
                 ax.legend(fontsize=7)
             else:
-                ax.text(0.5, 0.5, "no data (train with --eval-freq N)" if row == 0 else "no data", ha="center",
-                        va="center", transform=ax.transAxes, fontsize=8)
+                ax.text(
+                    0.5,
+                    0.5,
+                    "no data (train with --eval-freq N)" if row == 0 else "no data",
+                    ha="center",
+                    va="center",
+                    transform=ax.transAxes,
+                    fontsize=8,
+                )
     out = Path(output)
     out.mkdir(parents=True, exist_ok=True)
     fig.tight_layout()
@@ -667,8 +753,10 @@ def compare(run_dirs: list[str | Path], output: str | Path = "compare", points: 
     plt.close(fig)
 
     algos = [a for a in ("drqn", "ddrqn", "adrqn") if any(g[2] == a for g in groups)]
-    lines = ["| game | setting | " + " | ".join(f"{a.upper()} (±std)" for a in algos) + " |",
-             "|---|---|" + "---|" * len(algos)]
+    lines = [
+        "| game | setting | " + " | ".join(f"{a.upper()} (±std)" for a in algos) + " |",
+        "|---|---|" + "---|" * len(algos),
+    ]
     for env, flicker in settings:
         cells = []
         for algo in algos:
@@ -688,4 +776,3 @@ def _smooth(y: np.ndarray, window: int = 10) -> np.ndarray:
     kernel = np.ones(window) / window
     head = np.cumsum(y[: window - 1]) / np.arange(1, window)
     return np.concatenate([head, np.convolve(y, kernel, mode="valid")])
-

@@ -61,9 +61,13 @@ def register_envs() -> None:
         minatar_name = "space_invaders" if game == "SpaceInvaders" else game.lower()
         for version, minimal in (("v0", False), ("v1", True)):
             if f"MinAtar/{game}-{version}" not in gym.registry:
-                gym.register(f"MinAtar/{game}-{version}", entry_point="minatar.gym:BaseEnv",
-                             kwargs=dict(game=minatar_name, use_minimal_action_set=minimal))
+                gym.register(
+                    f"MinAtar/{game}-{version}",
+                    entry_point="minatar.gym:BaseEnv",
+                    kwargs=dict(game=minatar_name, use_minimal_action_set=minimal),
+                )
     for game in MINATAR_GAMES:
         if f"FlickerMinAtar/{game}-v1" not in gym.registry:
-            gym.register(f"FlickerMinAtar/{game}-v1", entry_point=make_flicker_minatar,
-                         kwargs=dict(game=game, flicker_prob=0.5))
+            gym.register(
+                f"FlickerMinAtar/{game}-v1", entry_point=make_flicker_minatar, kwargs=dict(game=game, flicker_prob=0.5)
+            )

@@ -125,8 +125,15 @@ def _execute(fn: Callable[..., Any], kwargs: dict[str, Any], done_file: str | No
     start = time.time()
     result = fn(**kwargs)
     if done_file is not None:
-        write_json_atomic(done_file, {"config": config, "result": result, "seconds": time.time() - start,
-                                      "finished_at": time.strftime("%Y-%m-%dT%H:%M:%S")})
+        write_json_atomic(
+            done_file,
+            {
+                "config": config,
+                "result": result,
+                "seconds": time.time() - start,
+                "finished_at": time.strftime("%Y-%m-%dT%H:%M:%S"),
+            },
+        )
     return result
 
 
@@ -275,13 +282,26 @@ TASKS: dict[str, Task] = {
     for task in (
         Task("FlickerCartPole-v1", 50_000, 5_000, 10, 50, 500.0, "CartPole-v1's 500-step limit"),
         Task("CartPoleNoVel-v1", 50_000, 5_000, 10, 50, 500.0, "CartPole-v1's 500-step limit"),
-        Task("FlickerAcrobot-v1", 50_000, 5_000, 10, 50, -60.0,
-             "about the best fully observed Acrobot-v1 returns (gymnasium's solved threshold is -100)"),
-        Task("TMaze-v0", 50_000, 5_000, 50, 100, 1.0, "the memory policy's success rate", random_score=0.5,
-             metric="success"),
-        Task("FlickerMinAtar/Breakout-v1", 500_000, 25_000, 10, 50, 15.0,
-             "about the MinAtar paper's DQN on Breakout after 5M frames (Young & Tian 2019, read off its plot)",
-             image=True),
+        Task(
+            "FlickerAcrobot-v1",
+            50_000,
+            5_000,
+            10,
+            50,
+            -60.0,
+            "about the best fully observed Acrobot-v1 returns (gymnasium's solved threshold is -100)",
+        ),
+        Task("TMaze-v0", 50_000, 5_000, 50, 100, 1.0, "the memory policy's success rate", random_score=0.5, metric="success"),
+        Task(
+            "FlickerMinAtar/Breakout-v1",
+            500_000,
+            25_000,
+            10,
+            50,
+            15.0,
+            "about the MinAtar paper's DQN on Breakout after 5M frames (Young & Tian 2019, read off its plot)",
+            image=True,
+        ),
     )
 }
 
@@ -318,11 +338,15 @@ ALGOS: dict[str, Algo] = {
     for algo in (
         Algo("adrqn", "sb3_adrqn `ADRQN`, library defaults, previous action through `PrevActionWrapper`", prev_action=True),
         Algo("drqn", "sb3_adrqn `DRQN`, library defaults (observations only)"),
-        Algo("ddrqn", "sb3_adrqn `DDRQN`, library defaults, previous action through `PrevActionWrapper`",
-             prev_action=True),
+        Algo("ddrqn", "sb3_adrqn `DDRQN`, library defaults, previous action through `PrevActionWrapper`", prev_action=True),
         Algo("rppo", "sb3-contrib `RecurrentPPO`, library defaults, 8 envs", n_envs=8),
-        Algo("rppo_zoo", "sb3-contrib `RecurrentPPO` with the RL Zoo's tuned `CartPoleNoVel-v1` entry (ppo_lstm.yml: "
-             "its n_envs and VecNormalize included)", n_envs=8, tasks=("CartPoleNoVel-v1",)),
+        Algo(
+            "rppo_zoo",
+            "sb3-contrib `RecurrentPPO` with the RL Zoo's tuned `CartPoleNoVel-v1` entry (ppo_lstm.yml: "
+            "its n_envs and VecNormalize included)",
+            n_envs=8,
+            tasks=("CartPoleNoVel-v1",),
+        ),
         Algo("dqn", "SB3 `DQN`, library defaults, no frame stack (memoryless)"),
         Algo("dqn_stack4", "SB3 `DQN`, library defaults, `VecFrameStack(n_stack=4)`", frame_stack=4),
     )
@@ -420,8 +444,13 @@ def build(algo: str, task: str, seed: int, device: str = "cpu") -> tuple[Any, An
             kwargs["policy"] = policy  # the Zoo entry's, for the record
     else:
         model = DQN("MlpPolicy", env, seed=seed, device=device)
-    settings = {"n_envs": n_envs, "prev_action": spec.prev_action, "frame_stack": spec.frame_stack,
-                "vec_normalize": normalize_kwargs, "hyperparameters": {k: repr(v) for k, v in kwargs.items()}}
+    settings = {
+        "n_envs": n_envs,
+        "prev_action": spec.prev_action,
+        "frame_stack": spec.frame_stack,
+        "vec_normalize": normalize_kwargs,
+        "hyperparameters": {k: repr(v) for k, v in kwargs.items()},
+    }
     return model, eval_env, settings
 
 
@@ -446,8 +475,9 @@ def greedy_evaluation(model: Any, eval_env: Any, episodes: int, seed: int) -> di
             successes.append(bool(local_vars["info"]["is_success"]))
 
     eval_env.seed(seed)
-    returns, lengths = evaluate_policy(model, eval_env, n_eval_episodes=episodes, deterministic=True,
-                                       return_episode_rewards=True, callback=collect)
+    returns, lengths = evaluate_policy(
+        model, eval_env, n_eval_episodes=episodes, deterministic=True, return_episode_rewards=True, callback=collect
+    )
     return {
         "mean_return": float(np.mean(returns)),
         "std_return": float(np.std(returns)),
@@ -490,12 +520,19 @@ def _make_eval_callback(eval_env: Any, task: Task, eval_freq: int, episodes: int
             if self.model.get_vec_normalize_env() is not None:
                 sync_envs_normalization(self.training_env, eval_env)
             result = greedy_evaluation(self.model, eval_env, episodes, seed)
-            point = {"timesteps": int(self.num_timesteps), "score": task_score(task, result),
-                     **{k: result[k] for k in ("mean_return", "std_return", "success_rate")}}
+            point = {
+                "timesteps": int(self.num_timesteps),
+                "score": task_score(task, result),
+                **{k: result[k] for k in ("mean_return", "std_return", "success_rate")},
+            }
             self.evaluations.append(point)
             with open(curve_path, "a", newline="") as f:
-                csv.writer(f).writerow([point[k] if point[k] is not None else "" for k in
-                                        ("timesteps", "score", "mean_return", "std_return", "success_rate")])
+                csv.writer(f).writerow(
+                    [
+                        point[k] if point[k] is not None else ""
+                        for k in ("timesteps", "score", "mean_return", "std_return", "success_rate")
+                    ]
+                )
             self.eval_seconds += time.perf_counter() - start
             return point
 
@@ -519,16 +556,30 @@ def machine() -> dict[str, Any]:
     """The machine a run or report was made on (no host name)."""
     import torch as th
 
-    return {"platform": platform.platform(), "processor": platform.processor() or platform.machine(),
-            "cpu_count": os.cpu_count(), "torch_threads": th.get_num_threads()}
+    return {
+        "platform": platform.platform(),
+        "processor": platform.processor() or platform.machine(),
+        "cpu_count": os.cpu_count(),
+        "torch_threads": th.get_num_threads(),
+    }
 
 
 def run_dir(output: str | Path, task: str, algo: str, seed: int) -> Path:
     return Path(output) / TASKS[task].dirname / algo / f"seed{seed}"
 
 
-def run_one(task: str, algo: str, seed: int, output: str, budget: int, eval_freq: int, eval_episodes: int,
-            final_episodes: int, device: str = "cpu", save_model: bool = False) -> dict[str, Any]:
+def run_one(
+    task: str,
+    algo: str,
+    seed: int,
+    output: str,
+    budget: int,
+    eval_freq: int,
+    eval_episodes: int,
+    final_episodes: int,
+    device: str = "cpu",
+    save_model: bool = False,
+) -> dict[str, Any]:
     """
     Train ``algo`` on ``task`` for ``budget`` env steps with greedy evaluations every ``eval_freq`` steps, then a
     final evaluation; write ``curve.csv`` and ``result.json`` (and ``model.zip`` with ``save_model``: about 34 MB
@@ -565,15 +616,27 @@ def run_one(task: str, algo: str, seed: int, output: str, budget: int, eval_freq
     train_seconds = learn_seconds - callback.eval_seconds
     curve = callback.evaluations
     result = {
-        "task": task, "algo": algo, "seed": seed, "budget": budget, "num_timesteps": int(model.num_timesteps),
-        "eval_freq": eval_freq, "eval_episodes": eval_episodes, "final_episodes": final_episodes,
-        "metric": spec.metric, "final_score": task_score(spec, final), "final": final,
+        "task": task,
+        "algo": algo,
+        "seed": seed,
+        "budget": budget,
+        "num_timesteps": int(model.num_timesteps),
+        "eval_freq": eval_freq,
+        "eval_episodes": eval_episodes,
+        "final_episodes": final_episodes,
+        "metric": spec.metric,
+        "final_score": task_score(spec, final),
+        "final": final,
         "best_score": max((p["score"] for p in curve), default=task_score(spec, final)),
         "curve": curve,
-        "train_seconds": train_seconds, "eval_seconds": callback.eval_seconds + final_seconds,
+        "train_seconds": train_seconds,
+        "eval_seconds": callback.eval_seconds + final_seconds,
         "wall_seconds": time.perf_counter() - start,
         "steps_per_second": model.num_timesteps / train_seconds if train_seconds > 0 else math.nan,
-        "settings": settings, "device": device, "versions": versions(), "machine": machine(),
+        "settings": settings,
+        "device": device,
+        "versions": versions(),
+        "machine": machine(),
     }
     write_json_atomic(folder / "result.json", result)
     return {k: result[k] for k in ("final_score", "best_score", "num_timesteps", "steps_per_second", "wall_seconds")}
@@ -583,12 +646,16 @@ def run_one(task: str, algo: str, seed: int, output: str, budget: int, eval_freq
 # The study
 
 
-def run_config(task: str, algo: str, seed: int, budget_scale: float = 1.0, eval_episodes: int | None = None,
-               device: str = "cpu") -> dict[str, Any]:
+def run_config(
+    task: str, algo: str, seed: int, budget_scale: float = 1.0, eval_episodes: int | None = None, device: str = "cpu"
+) -> dict[str, Any]:
     """The settings of one run (its ``done.json`` must have been written with the same, or the run is redone)."""
     spec = TASKS[task]
     return {
-        "task": task, "algo": algo, "seed": seed, "device": device,
+        "task": task,
+        "algo": algo,
+        "seed": seed,
+        "device": device,
         "budget": max(1, round(spec.budget * budget_scale)),
         "eval_freq": max(1, round(spec.eval_freq * budget_scale)),
         "eval_episodes": eval_episodes or spec.eval_episodes,
@@ -596,9 +663,16 @@ def run_config(task: str, algo: str, seed: int, budget_scale: float = 1.0, eval_
     }
 
 
-def suite_jobs(output: str | Path, tasks: Sequence[str], algos: Sequence[str], seeds: Sequence[int],
-               budget_scale: float = 1.0, eval_episodes: int | None = None, device: str = "cpu",
-               save_models: bool = False) -> list[Job]:
+def suite_jobs(
+    output: str | Path,
+    tasks: Sequence[str],
+    algos: Sequence[str],
+    seeds: Sequence[int],
+    budget_scale: float = 1.0,
+    eval_episodes: int | None = None,
+    device: str = "cpu",
+    save_models: bool = False,
+) -> list[Job]:
     """One :class:`Job` per ``(task, algo, seed)`` that the algorithm runs on, the longest budgets first."""
     jobs = []
     for task in tasks:
@@ -608,8 +682,9 @@ def suite_jobs(output: str | Path, tasks: Sequence[str], algos: Sequence[str], s
             for seed in seeds:
                 config = run_config(task, algo, seed, budget_scale, eval_episodes, device)
                 kwargs = dict(config, output=str(output), save_model=save_models)
-                jobs.append(Job(run_one, kwargs, run_dir(output, task, algo, seed) / "done.json", config,
-                                f"{task}/{algo}/seed{seed}"))
+                jobs.append(
+                    Job(run_one, kwargs, run_dir(output, task, algo, seed) / "done.json", config, f"{task}/{algo}/seed{seed}")
+                )
     return sorted(jobs, key=lambda job: -job.config["budget"])  # stable: the given order within a budget
 
 
@@ -649,13 +724,25 @@ def run_suite(
         raise ValueError(f"Unknown tasks or algorithms: {unknown}")
     output = Path(output)
     output.mkdir(parents=True, exist_ok=True)
-    manifest = {"command": command, "tasks": tasks, "algos": algos, "seeds": seeds, "budget_scale": budget_scale,
-                "eval_episodes": eval_episodes, "workers": workers, "address": address, "device": device,
-                "started_at": time.strftime("%Y-%m-%dT%H:%M:%S"), "machine": machine(), "versions": versions()}
+    manifest = {
+        "command": command,
+        "tasks": tasks,
+        "algos": algos,
+        "seeds": seeds,
+        "budget_scale": budget_scale,
+        "eval_episodes": eval_episodes,
+        "workers": workers,
+        "address": address,
+        "device": device,
+        "started_at": time.strftime("%Y-%m-%dT%H:%M:%S"),
+        "machine": machine(),
+        "versions": versions(),
+    }
     jobs = suite_jobs(output, tasks, algos, seeds, budget_scale, eval_episodes, device, save_models)
     report = run_jobs(jobs, workers=workers, address=address, raise_errors=False, log=log)
-    manifest.update(finished_at=time.strftime("%Y-%m-%dT%H:%M:%S"), ran=len(report.ran), skipped=len(report.skipped),
-                    failed=report.failed)
+    manifest.update(
+        finished_at=time.strftime("%Y-%m-%dT%H:%M:%S"), ran=len(report.ran), skipped=len(report.skipped), failed=report.failed
+    )
     write_json_atomic(output / "suite.json", {"invocations": [*read_manifest(output), manifest]})
     return report
 
@@ -775,24 +862,34 @@ def _normalised_table(runs: list[dict[str, Any]], randoms: dict[str, float]) -> 
     for run in runs:
         spec = TASKS[run["task"]]
         table.setdefault((run["task"], run["algo"]), {})[run["seed"]] = float(
-            normalise(run["final_score"], randoms[run["task"]], spec.max_score))
+            normalise(run["final_score"], randoms[run["task"]], spec.max_score)
+        )
     return table
 
 
-def _score_matrices(table: dict[tuple[str, str], dict[int, float]], algos: Sequence[str], tasks: Sequence[str]
-                    ) -> tuple[dict[str, np.ndarray], dict[str, list[int]], list[str]]:
+def _score_matrices(
+    table: dict[tuple[str, str], dict[int, float]], algos: Sequence[str], tasks: Sequence[str]
+) -> tuple[dict[str, np.ndarray], dict[str, list[int]], list[str]]:
     """(runs, tasks) matrices over the seeds common to ``algos`` on each task, as many runs on every task."""
     common = {task: sorted(set.intersection(*(set(table.get((task, a), {})) for a in algos))) for task in tasks}
     n_runs = min(len(seeds) for seeds in common.values())
-    dropped = [f"{task}: seeds {seeds[n_runs:]} not aggregated (other tasks have {n_runs} common seeds)"
-               for task, seeds in common.items() if len(seeds) > n_runs]
+    dropped = [
+        f"{task}: seeds {seeds[n_runs:]} not aggregated (other tasks have {n_runs} common seeds)"
+        for task, seeds in common.items()
+        if len(seeds) > n_runs
+    ]
     seeds = {task: common[task][:n_runs] for task in tasks}
     scores = {a: np.array([[table[(task, a)][seeds[task][k]] for task in tasks] for k in range(n_runs)]) for a in algos}
     return scores, seeds, dropped
 
 
-def aggregate(runs: list[dict[str, Any]], randoms: dict[str, float], expected: dict[str, Any] | None = None,
-              reps: int = 2000, seed: int = 0) -> Aggregate | None:
+def aggregate(
+    runs: list[dict[str, Any]],
+    randoms: dict[str, float],
+    expected: dict[str, Any] | None = None,
+    reps: int = 2000,
+    seed: int = 0,
+) -> Aggregate | None:
     """
     Normalised final scores and their rliable aggregates. The compared algorithms are those present that run on
     every task (not ``rppo_zoo``); the aggregate covers the tasks on which all of them have runs, over the seeds they
@@ -810,8 +907,9 @@ def aggregate(runs: list[dict[str, Any]], randoms: dict[str, float], expected: d
         return _aggregate(runs, randoms, expected, reps, seed)
 
 
-def _aggregate(runs: list[dict[str, Any]], randoms: dict[str, float], expected: dict[str, Any] | None, reps: int,
-               seed: int) -> Aggregate | None:
+def _aggregate(
+    runs: list[dict[str, Any]], randoms: dict[str, float], expected: dict[str, Any] | None, reps: int, seed: int
+) -> Aggregate | None:
     rly, metrics, _ = import_rliable()
     table = _normalised_table(runs, randoms)
     present_tasks = [t for t in TASKS if any(task == t for task, _ in table)]
@@ -839,8 +937,14 @@ def _aggregate(runs: list[dict[str, Any]], randoms: dict[str, float], expected: 
     missing += dropped
 
     def aggregates(x: np.ndarray) -> np.ndarray:
-        return np.array([metrics.aggregate_iqm(x), metrics.aggregate_median(x), metrics.aggregate_mean(x),
-                         metrics.aggregate_optimality_gap(x)])
+        return np.array(
+            [
+                metrics.aggregate_iqm(x),
+                metrics.aggregate_median(x),
+                metrics.aggregate_mean(x),
+                metrics.aggregate_optimality_gap(x),
+            ]
+        )
 
     point, interval = rly.get_interval_estimates(scores, aggregates, reps=reps, random_state=np.random.RandomState(seed))
     improvement = {}
@@ -849,19 +953,24 @@ def _aggregate(runs: list[dict[str, Any]], randoms: dict[str, float], expected: 
         if not pair_tasks:
             continue
         pair_scores, pair_seeds, _ = _score_matrices(table, [x, y], pair_tasks)
-        p, ci = rly.get_interval_estimates({f"{x}>{y}": (pair_scores[x], pair_scores[y])},
-                                           metrics.probability_of_improvement, reps=reps,
-                                           random_state=np.random.RandomState(seed))
-        improvement[f"{x}>{y}"] = {"point": float(np.asarray(p[f"{x}>{y}"]).reshape(-1)[0]),
-                                   "interval": np.asarray(ci[f"{x}>{y}"]).reshape(-1).tolist(),
-                                   "tasks": pair_tasks, "runs": len(next(iter(pair_seeds.values())))}
+        p, ci = rly.get_interval_estimates(
+            {f"{x}>{y}": (pair_scores[x], pair_scores[y])},
+            metrics.probability_of_improvement,
+            reps=reps,
+            random_state=np.random.RandomState(seed),
+        )
+        improvement[f"{x}>{y}"] = {
+            "point": float(np.asarray(p[f"{x}>{y}"]).reshape(-1)[0]),
+            "interval": np.asarray(ci[f"{x}>{y}"]).reshape(-1).tolist(),
+            "tasks": pair_tasks,
+            "runs": len(next(iter(pair_seeds.values()))),
+        }
     all_scores = np.concatenate([s.reshape(-1) for s in scores.values()])
     low, high = min(0.0, float(np.clip(all_scores.min(), -1.0, 0.0))), max(1.0, float(np.clip(all_scores.max(), 1.0, 2.0)))
     tau = np.linspace(low, high, 81)
     np.random.seed(seed)  # create_performance_profile has no random_state of its own
     profiles, profile_cis = rly.create_performance_profile(scores, tau, reps=reps)
-    return Aggregate(algos, tasks, seeds, scores, point, interval, improvement, missing, excluded, tau, profiles,
-                     profile_cis)
+    return Aggregate(algos, tasks, seeds, scores, point, interval, improvement, missing, excluded, tau, profiles, profile_cis)
 
 
 # ----------------------------------------------------------------------------------------------------------------------
@@ -891,9 +1000,11 @@ def task_table(task: str, runs: list[dict[str, Any]], randoms: dict[str, float])
     spec = TASKS[task]
     digits = 2 if spec.metric == "success" or abs(spec.max_score) < 50 else 1
     unit = "success rate" if spec.metric == "success" else "return"
-    lines = [f"| algorithm | runs | final {unit}: mean ± std | min – max | normalised | best eval (mean) "
-             f"| stable (final ≥ 0.9 × best) | first eval at max: median step (seeds) | steps/s | wall min |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        f"| algorithm | runs | final {unit}: mean ± std | min – max | normalised | best eval (mean) "
+        f"| stable (final ≥ 0.9 × best) | first eval at max: median step (seeds) | steps/s | wall min |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for algo in ALGOS:
         mine = sorted((r for r in runs if r["task"] == task and r["algo"] == algo), key=lambda r: r["seed"])
         if not mine:
@@ -908,7 +1019,8 @@ def task_table(task: str, runs: list[dict[str, Any]], randoms: dict[str, float])
             f"| {algo} | {len(mine)} | {final.mean():.{digits}f} ± {final.std():.{digits}f} "
             f"| {final.min():.{digits}f} – {final.max():.{digits}f} | {norm:.2f} | {best.mean():.{digits}f} "
             f"| {stable}/{len(mine)} | {first} | {np.mean([r['steps_per_second'] for r in mine]):.0f} "
-            f"| {np.mean([r['wall_seconds'] for r in mine]) / 60:.1f} |")
+            f"| {np.mean([r['wall_seconds'] for r in mine]) / 60:.1f} |"
+        )
     return "\n".join(lines)
 
 
@@ -961,17 +1073,31 @@ def plot_aggregates(agg: Aggregate, figures: Path) -> list[Path]:
     _, _, plot_utils = import_rliable()
     figures.mkdir(parents=True, exist_ok=True)
     colors = {algo: plt.cm.tab10(list(ALGOS).index(algo)) for algo in agg.algos}
-    fig, _ = plot_utils.plot_interval_estimates(agg.point, agg.interval, metric_names=list(Aggregate.METRICS),
-                                                algorithms=agg.algos, colors=colors, xlabel="Normalised score",
-                                                subfigure_width=3.6, row_height=0.5)
-    fig.suptitle(f"Final normalised scores over {', '.join(agg.tasks)}: point and 95% stratified-bootstrap CI",
-                 fontsize=8, y=1.02)
+    fig, _ = plot_utils.plot_interval_estimates(
+        agg.point,
+        agg.interval,
+        metric_names=list(Aggregate.METRICS),
+        algorithms=agg.algos,
+        colors=colors,
+        xlabel="Normalised score",
+        subfigure_width=3.6,
+        row_height=0.5,
+    )
+    fig.suptitle(
+        f"Final normalised scores over {', '.join(agg.tasks)}: point and 95% stratified-bootstrap CI", fontsize=8, y=1.02
+    )
     iqm_path = figures / "suite_iqm.png"
     fig.savefig(iqm_path, dpi=110, bbox_inches="tight")
     plt.close(fig)
     fig, ax = plt.subplots(figsize=(7, 4.2))
-    plot_utils.plot_performance_profiles(agg.profiles, agg.tau, performance_profile_cis=agg.profile_cis, colors=colors,
-                                         xlabel=r"Normalised score $(\tau)$", ax=ax)
+    plot_utils.plot_performance_profiles(
+        agg.profiles,
+        agg.tau,
+        performance_profile_cis=agg.profile_cis,
+        colors=colors,
+        xlabel=r"Normalised score $(\tau)$",
+        ax=ax,
+    )
     ax.legend([plt.Line2D([0], [0], color=colors[a]) for a in agg.algos], agg.algos, fontsize=8, loc="upper right")
     ax.set_title("Performance profile (95% CIs)", fontsize=9)
     fig.tight_layout()
@@ -981,8 +1107,14 @@ def plot_aggregates(agg: Aggregate, figures: Path) -> list[Path]:
     return [iqm_path, profile_path]
 
 
-def report(output: str | Path = "runs/suite", docs: str | Path = DOCS, command: str | None = None, reps: int = 2000,
-           write: bool = True, log: Callable[[str], None] | None = print) -> str:
+def report(
+    output: str | Path = "runs/suite",
+    docs: str | Path = DOCS,
+    command: str | None = None,
+    reps: int = 2000,
+    write: bool = True,
+    log: Callable[[str], None] | None = print,
+) -> str:
     """
     Aggregate the finished runs under ``output`` into tables and figures: ``<docs>/figures/suite_*.png`` and the
     section between ``<!-- suite -->`` and ``<!-- /suite -->`` of ``<docs>/results.md``.
@@ -1000,9 +1132,12 @@ def report(output: str | Path = "runs/suite", docs: str | Path = DOCS, command: 
     manifest = current_settings(read_manifest(output)) or {}
     runs, stale = load_runs(output), []
     if manifest:  # only the runs made with the latest settings (a smoke run's leftovers are not mixed in)
-        wanted = {(r["task"], r["algo"], r["seed"]): run_config(r["task"], r["algo"], r["seed"], manifest["budget_scale"],
-                                                                 manifest["eval_episodes"], manifest["device"])
-                  for r in runs}
+        wanted = {
+            (r["task"], r["algo"], r["seed"]): run_config(
+                r["task"], r["algo"], r["seed"], manifest["budget_scale"], manifest["eval_episodes"], manifest["device"]
+            )
+            for r in runs
+        }
         keys = ("budget", "eval_freq", "eval_episodes", "final_episodes")
         stale = [r for r in runs if any(r[k] != wanted[(r["task"], r["algo"], r["seed"])][k] for k in keys)]
         runs = [r for r in runs if r not in stale]
@@ -1018,11 +1153,17 @@ def report(output: str | Path = "runs/suite", docs: str | Path = DOCS, command: 
     if command and command not in made_by:
         lines += ["Report made by:", "", "```bash", command, "```", ""]
     if stale:
-        lines += [f"{len(stale)} finished run(s) under `{output}` made with other settings (budget scale or episodes) "
-                  "are left out.", ""]
-    speed_note = ("" if not manifest.get("workers") and not manifest.get("address") else
-                  f"{manifest.get('workers')} runs in parallel, " if not manifest.get("address") else
-                  f"on the Ray cluster at `{manifest['address']}`, ")
+        lines += [
+            f"{len(stale)} finished run(s) under `{output}` made with other settings (budget scale or episodes) are left out.",
+            "",
+        ]
+    speed_note = (
+        ""
+        if not manifest.get("workers") and not manifest.get("address")
+        else f"{manifest.get('workers')} runs in parallel, "
+        if not manifest.get("address")
+        else f"on the Ray cluster at `{manifest['address']}`, "
+    )
     date = manifest.get("finished_at") or manifest.get("started_at") or "?"
     lines += [
         f"Machine: {mach.get('processor')}, {mach.get('cpu_count')} CPU cores, {speed_note}one Ray task (1 CPU) and "
@@ -1036,7 +1177,8 @@ def report(output: str | Path = "runs/suite", docs: str | Path = DOCS, command: 
         "with more episodes. Normalised score: 0 = uniformly random policy (measured, 100 episodes; chance level 0.5 "
         "for the T-maze), 1 = the reference max below.",
         "",
-        "| algorithm | what |", "|---|---|",
+        "| algorithm | what |",
+        "|---|---|",
         *[f"| {a.name} | {a.description} |" for a in ALGOS.values()],
         "",
         "| task | budget (steps) | eval every | eval / final episodes | score | random (0) | max (1) | max from |",
@@ -1046,31 +1188,39 @@ def report(output: str | Path = "runs/suite", docs: str | Path = DOCS, command: 
         spec = TASKS[task]
         done = [r for r in runs if r["task"] == task]
         budget, freq = done[0]["budget"], done[0]["eval_freq"]
-        lines.append(f"| {task} | {budget} | {freq} | {done[0]['eval_episodes']} / {done[0]['final_episodes']} "
-                     f"| {spec.metric} | {randoms[task]:.2f} | {spec.max_score:g} | {spec.max_source} |")
+        lines.append(
+            f"| {task} | {budget} | {freq} | {done[0]['eval_episodes']} / {done[0]['final_episodes']} "
+            f"| {spec.metric} | {randoms[task]:.2f} | {spec.max_score:g} | {spec.max_source} |"
+        )
     lines.append("")
     if agg is not None:
         plot_paths = plot_aggregates(agg, figures) if write else []
         n_runs = agg.scores[agg.algos[0]].shape[0]
-        lines += [f"### Aggregate over {', '.join(agg.tasks)} ({n_runs} run(s) per task and algorithm, {reps} "
-                  "stratified-bootstrap replications, 95% intervals)", "",
-                  "| algorithm | IQM | median | mean | optimality gap |", "|---|---|---|---|---|"]
+        lines += [
+            f"### Aggregate over {', '.join(agg.tasks)} ({n_runs} run(s) per task and algorithm, {reps} "
+            "stratified-bootstrap replications, 95% intervals)",
+            "",
+            "| algorithm | IQM | median | mean | optimality gap |",
+            "|---|---|---|---|---|",
+        ]
         for algo in agg.algos:
-            cells = [f"{agg.point[algo][m]:.2f} [{agg.interval[algo][0, m]:.2f}, {agg.interval[algo][1, m]:.2f}]"
-                     for m in range(4)]
+            cells = [
+                f"{agg.point[algo][m]:.2f} [{agg.interval[algo][0, m]:.2f}, {agg.interval[algo][1, m]:.2f}]" for m in range(4)
+            ]
             lines.append(f"| {algo} | " + " | ".join(cells) + " |")
         lines += ["", "| probability of improvement | P(X > Y) [95% CI] | tasks | runs per task |", "|---|---|---|---|"]
         for pair, value in agg.improvement.items():
             lo, hi = value["interval"]
-            lines.append(f"| {pair.replace('>', ' > ')} | {value['point']:.2f} [{lo:.2f}, {hi:.2f}] "
-                         f"| {', '.join(value['tasks'])} | {value['runs']} |")
+            lines.append(
+                f"| {pair.replace('>', ' > ')} | {value['point']:.2f} [{lo:.2f}, {hi:.2f}] "
+                f"| {', '.join(value['tasks'])} | {value['runs']} |"
+            )
         if not agg.improvement:
             pairs = ", ".join(f"{x} / {y}" for x, y in IMPROVEMENT_PAIRS)
             lines.append(f"| (no pair of {pairs} has common runs) | | | |")
         lines.append("")
         if agg.excluded_tasks:
-            lines += [f"Not in the aggregate (some compared algorithm has no run there): {', '.join(agg.excluded_tasks)}.",
-                      ""]
+            lines += [f"Not in the aggregate (some compared algorithm has no run there): {', '.join(agg.excluded_tasks)}.", ""]
         for path in plot_paths:
             lines += [f"![{path.stem}](figures/{path.name})", ""]
     else:
@@ -1083,10 +1233,13 @@ def report(output: str | Path = "runs/suite", docs: str | Path = DOCS, command: 
         curve_path = figures / f"suite_curves_{spec.dirname}.png"
         if write and plot_curves(task, runs, randoms, curve_path):
             lines += [f"![{task} curves](figures/{curve_path.name})", ""]
-    lines += ["Stable: the final evaluation scores at least 0.9 × the run's best curve evaluation (normalised; a run "
-              "never above random counts as stable). First eval at max: the first curve point whose greedy mean "
-              "reached the max score (500 on CartPole: every evaluation episode balanced to the limit).",
-              f"<!-- /{SECTION} -->", ""]
+    lines += [
+        "Stable: the final evaluation scores at least 0.9 × the run's best curve evaluation (normalised; a run "
+        "never above random counts as stable). First eval at max: the first curve point whose greedy mean "
+        "reached the max score (500 on CartPole: every evaluation episode balanced to the limit).",
+        f"<!-- /{SECTION} -->",
+        "",
+    ]
     section = "\n".join(lines)
     if write:
         docs.mkdir(parents=True, exist_ok=True)

@@ -25,16 +25,28 @@ def main(folder: Path, trials: int, seed: int) -> None:
     th.set_num_threads(1)
     warnings.simplefilter("ignore")
     rng = random.Random(seed)
-    model = ADRQN("MlpLstmPolicy", make_flicker_env("CartPole-v1", seed=0), policy_kwargs=dict(lstm_hidden_size=8,
-                  action_embedding_dim=4), buffer_size=1000, learning_starts=10**9, device="cpu", seed=0)
+    model = ADRQN(
+        "MlpLstmPolicy",
+        make_flicker_env("CartPole-v1", seed=0),
+        policy_kwargs=dict(lstm_hidden_size=8, action_embedding_dim=4),
+        buffer_size=1000,
+        learning_starts=10**9,
+        device="cpu",
+        seed=0,
+    )
     model.learn(200)
     model.num_timesteps = 0  # version 0
     model.replay_buffer.rewards[0, 0] = 0
     model_path, buffer_path = folder / "model.zip", folder / "buffer.pkl"
     model.save(model_path)
     model.save_replay_buffer(buffer_path)
-    reader = ADRQN("MlpLstmPolicy", make_flicker_env("CartPole-v1", seed=0), policy_kwargs=dict(lstm_hidden_size=8,
-                   action_embedding_dim=4), buffer_size=1000, device="cpu")
+    reader = ADRQN(
+        "MlpLstmPolicy",
+        make_flicker_env("CartPole-v1", seed=0),
+        policy_kwargs=dict(lstm_hidden_size=8, action_embedding_dim=4),
+        buffer_size=1000,
+        device="cpu",
+    )
     results = []
     version = 0
     for trial in range(trials):

@@ -24,8 +24,17 @@ from sb3_adrqn import ADRQN
 from sb3_adrqn.envs import make_flicker_env
 
 ENV = dict(env_id="CartPole-v1", n_envs=2, flicker_prob=0.5)
-KWARGS = dict(policy_kwargs=dict(lstm_hidden_size=16, action_embedding_dim=8), learning_starts=100, buffer_size=3000,
-              target_update_interval=100, batch_size=8, train_freq=4, exploration_fraction=0.5, seed=3, device="cpu")
+KWARGS = dict(
+    policy_kwargs=dict(lstm_hidden_size=16, action_embedding_dim=8),
+    learning_starts=100,
+    buffer_size=3000,
+    target_update_interval=100,
+    batch_size=8,
+    train_freq=4,
+    exploration_fraction=0.5,
+    seed=3,
+    device="cpu",
+)
 # learn(N) then learn(M) anneals ε over N, then over N + M (SB3's schedules follow each call's total): a constant ε
 # makes the two-call run comparable with a single learn(N + M). A checkpoint of one call continues its schedule.
 CONSTANT_EPS = dict(KWARGS, exploration_initial_eps=0.1, exploration_final_eps=0.1)
@@ -36,13 +45,20 @@ def write_result(model: ADRQN, folder: Path, name: str, monitor_offset: list[int
     np.savez(folder / f"{name}.npz", **{k: v.numpy() for k, v in model.policy.state_dict().items()})
     # A resumed Monitor's lists hold the episodes since the resume; the checkpoint counts those before (offset).
     monitors = model.get_env().env_method("get_wrapper_attr", "episode_returns")
-    (folder / f"{name}.json").write_text(json.dumps(dict(
-        num_timesteps=model.num_timesteps, episodes=model._episode_num, n_updates=model._n_updates,
-        n_calls=model._n_calls, exploration_rate=model.exploration_rate,
-        monitor_episodes=[[float(r) for r in returns] for returns in monitors],
-        monitor_offset=monitor_offset or [0] * len(monitors),
-        buffer_size=int(model.replay_buffer.size()),
-    )))
+    (folder / f"{name}.json").write_text(
+        json.dumps(
+            dict(
+                num_timesteps=model.num_timesteps,
+                episodes=model._episode_num,
+                n_updates=model._n_updates,
+                n_calls=model._n_calls,
+                exploration_rate=model.exploration_rate,
+                monitor_episodes=[[float(r) for r in returns] for returns in monitors],
+                monitor_offset=monitor_offset or [0] * len(monitors),
+                buffer_size=int(model.replay_buffer.size()),
+            )
+        )
+    )
 
 
 def load(path: Path, buffer: Path) -> ADRQN:
@@ -80,8 +96,9 @@ def main(mode: str, folder: Path, steps: int = 0) -> None:
         write_result(model.learn(TOTAL - model.num_timesteps, reset_num_timesteps=False), folder, "second", start)
     elif mode == "checkpoint":
         model = load(folder / f"ck_{steps}_steps.zip", folder / f"ck_replay_buffer_{steps}_steps.pkl")
-        (folder / f"loaded_{steps}.json").write_text(json.dumps(dict(
-            num_timesteps=model.num_timesteps, buffer_size=int(model.replay_buffer.size()))))
+        (folder / f"loaded_{steps}.json").write_text(
+            json.dumps(dict(num_timesteps=model.num_timesteps, buffer_size=int(model.replay_buffer.size())))
+        )
         start = offset(model)
         model.learn(TOTAL - model.num_timesteps, reset_num_timesteps=False)
         write_result(model, folder, f"checkpoint_{steps}", start)

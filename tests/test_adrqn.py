@@ -214,8 +214,17 @@ def test_load_into_env_with_other_spaces(tmp_path):
 
 def test_double_q_target_uses_online_argmax_and_target_values():
     env = make_flicker_env("CartPole-v1", seed=0)
-    model = ADRQN("MlpLstmPolicy", env, policy_kwargs=SMALL, double_q=True, n_steps=1, value_rescaling=False,
-                  learning_rate=0.0, seed=0, **FAST)
+    model = ADRQN(
+        "MlpLstmPolicy",
+        env,
+        policy_kwargs=SMALL,
+        double_q=True,
+        n_steps=1,
+        value_rescaling=False,
+        learning_rate=0.0,
+        seed=0,
+        **FAST,
+    )
     model.learn(200)
     with th.no_grad():  # make the two nets differ so that the choice matters
         for p in model.q_net_target.parameters():
@@ -342,8 +351,15 @@ def test_stored_state_is_the_acting_state():
 
 def test_stored_state_training_with_burn_in():
     env = make_flicker_env("CartPole-v1", seed=0)
-    model = ADRQN("MlpLstmPolicy", env, policy_kwargs=dict(SMALL, action_input="decoupled"), stored_state=True,
-                  burn_in=2, sequence_length=5, **FAST)
+    model = ADRQN(
+        "MlpLstmPolicy",
+        env,
+        policy_kwargs=dict(SMALL, action_input="decoupled"),
+        stored_state=True,
+        burn_in=2,
+        sequence_length=5,
+        **FAST,
+    )
     model.learn(200)
     assert model._n_updates > 0
     plain = ADRQN("MlpLstmPolicy", env, policy_kwargs=SMALL, **FAST)

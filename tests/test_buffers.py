@@ -64,7 +64,7 @@ def check_windows(samples, seq_len, heads):
         if not ended:
             assert samples.dones[b, n_valid - 1] == 0
         assert not obs[b, n_valid + 1 :].any()  # padding is zeros
-        assert not samples.dones[b, :n_valid - 1].any()
+        assert not samples.dones[b, : n_valid - 1].any()
         assert not samples.rewards[b, n_valid:].any()
 
 
@@ -77,8 +77,11 @@ def check_burn_in(samples, burn_in, seq_len, heads, buffer):
     lengths = samples.burn_in_lengths.numpy()
     assert samples.burn_in_lengths.device.type == "cpu" and samples.burn_in_lengths.dtype == th.int64
     trained = samples._replace(
-        observations=samples.observations[:, burn_in:], actions=samples.actions[:, burn_in:],
-        rewards=samples.rewards[:, burn_in:], dones=samples.dones[:, burn_in:], mask=samples.mask[:, burn_in:],
+        observations=samples.observations[:, burn_in:],
+        actions=samples.actions[:, burn_in:],
+        rewards=samples.rewards[:, burn_in:],
+        dones=samples.dones[:, burn_in:],
+        mask=samples.mask[:, burn_in:],
     )
     check_windows(trained, seq_len, heads)
     # What the buffer still holds, without the write head (its slot is the next observation of the newest step).
@@ -113,7 +116,12 @@ def test_windows_never_mix_episodes_or_envs(n_envs, per_env, steps, seq_len, bur
     rng = np.random.default_rng(seed)
     np.random.seed(seed)
     buffer = RecurrentSequenceReplayBuffer(
-        per_env * n_envs, OBS_SPACE, spaces.Discrete(N_ACTIONS), "cpu", n_envs, sequence_length=burn_in + seq_len,
+        per_env * n_envs,
+        OBS_SPACE,
+        spaces.Discrete(N_ACTIONS),
+        "cpu",
+        n_envs,
+        sequence_length=burn_in + seq_len,
         burn_in=burn_in,
     )
     heads = fill(buffer, n_envs, steps, rng)
@@ -131,8 +139,7 @@ def test_windows_never_mix_episodes_or_envs(n_envs, per_env, steps, seq_len, bur
 def test_burn_in_trains_the_first_steps_of_every_episode():
     rng = np.random.default_rng(7)
     np.random.seed(7)
-    buffer = RecurrentSequenceReplayBuffer(300, OBS_SPACE, spaces.Discrete(N_ACTIONS), "cpu", 1, sequence_length=7,
-                                           burn_in=4)
+    buffer = RecurrentSequenceReplayBuffer(300, OBS_SPACE, spaces.Discrete(N_ACTIONS), "cpu", 1, sequence_length=7, burn_in=4)
     heads = fill(buffer, 1, 250, rng, max_len=10)
     samples = buffer.sample(3000)
     check_burn_in(samples, 4, 3, heads, buffer)
@@ -145,8 +152,9 @@ def test_burn_in_trains_the_first_steps_of_every_episode():
 
 def test_burn_in_stored_state_is_taken_at_the_first_real_step():
     rng = np.random.default_rng(8)
-    buffer = RecurrentSequenceReplayBuffer(60, OBS_SPACE, spaces.Discrete(N_ACTIONS), "cpu", 1, sequence_length=5,
-                                           burn_in=3, store_lstm_states=True)
+    buffer = RecurrentSequenceReplayBuffer(
+        60, OBS_SPACE, spaces.Discrete(N_ACTIONS), "cpu", 1, sequence_length=5, burn_in=3, store_lstm_states=True
+    )
     original_add = buffer.add
 
     def add(obs, *args):  # the acting state of each step encodes that step's (episode, step)

@@ -27,14 +27,18 @@ CRASH_WORKER = Path(__file__).with_name("crash_worker.py")
 
 
 def small_model(**kwargs):
-    return ADRQN("MlpLstmPolicy", make_flicker_env("CartPole-v1", seed=0), policy_kwargs=SMALL, seed=0,
-                 **{**FAST, **kwargs})
+    return ADRQN("MlpLstmPolicy", make_flicker_env("CartPole-v1", seed=0), policy_kwargs=SMALL, seed=0, **{**FAST, **kwargs})
 
 
 def test_saves_killed_at_random_moments_leave_the_previous_files(tmp_path):
     trials = 24
-    out = subprocess.run([sys.executable, str(CRASH_WORKER), str(tmp_path), str(trials), "0"], check=True,
-                         capture_output=True, text=True, timeout=600)
+    out = subprocess.run(
+        [sys.executable, str(CRASH_WORKER), str(tmp_path), str(trials), "0"],
+        check=True,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     results = json.loads(out.stdout.splitlines()[-1])
     assert len(results) == trials
     previous = dict(model=0, buffer=0)
@@ -196,8 +200,7 @@ def _checkpoints(tmp_path):
     """A run folder with checkpoints at 100, 200, 300 and 400 steps, each with its replay buffer."""
     run = tmp_path / "run"
     model = small_model()
-    model.learn(400, callback=CheckpointCallback(100, str(run / "checkpoints"), name_prefix="model",
-                                                 save_replay_buffer=True))
+    model.learn(400, callback=CheckpointCallback(100, str(run / "checkpoints"), name_prefix="model", save_replay_buffer=True))
     return run, run / "checkpoints"
 
 

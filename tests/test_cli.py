@@ -14,8 +14,20 @@ TINY = {"learning_starts": 100, "buffer_size": 1000}
 
 
 def test_train_command_tiny_budget(tmp_path, capsys):
-    code = main(["train", "--timesteps", "300", "--eval-episodes", "2", "--output", str(tmp_path), "--no-progress-bar",
-                 "--hyperparams", json.dumps(TINY)])
+    code = main(
+        [
+            "train",
+            "--timesteps",
+            "300",
+            "--eval-episodes",
+            "2",
+            "--output",
+            str(tmp_path),
+            "--no-progress-bar",
+            "--hyperparams",
+            json.dumps(TINY),
+        ]
+    )
     assert code == 0
     out = capsys.readouterr().out
     assert "final evaluation over 2 episodes" in out and "±" in out
@@ -30,8 +42,17 @@ def test_train_command_tiny_budget(tmp_path, capsys):
 
 def test_train_variants_and_arguments(tmp_path):
     for algo in ("drqn", "ddrqn"):
-        results = train(algo=algo, env="Acrobot-v1", flicker=0.2, timesteps=200, seed=3, eval_episodes=1,
-                        output=tmp_path, progress_bar=False, hyperparams={"learning_starts": 50})
+        results = train(
+            algo=algo,
+            env="Acrobot-v1",
+            flicker=0.2,
+            timesteps=200,
+            seed=3,
+            eval_episodes=1,
+            output=tmp_path,
+            progress_bar=False,
+            hyperparams={"learning_starts": 50},
+        )
         assert results["algo"] == algo and results["seed"] == 3
         assert (tmp_path / f"{algo}_Acrobot-v1_flicker0.2_seed3" / "model.zip").exists()
 
@@ -80,8 +101,23 @@ def test_evaluate_is_deterministic_at_epsilon_zero(tmp_path, capsys):
     model = str(tmp_path / "adrqn_CartPole-v1_flicker0.5_seed0" / "model.zip")
     outputs = []
     for name in ("a", "b"):
-        assert main(["evaluate", model, "--episodes", "3", "--seed", "5", "--csv", str(tmp_path / f"{name}.csv"),
-                     "--json", str(tmp_path / f"{name}.json")]) == 0
+        assert (
+            main(
+                [
+                    "evaluate",
+                    model,
+                    "--episodes",
+                    "3",
+                    "--seed",
+                    "5",
+                    "--csv",
+                    str(tmp_path / f"{name}.csv"),
+                    "--json",
+                    str(tmp_path / f"{name}.json"),
+                ]
+            )
+            == 0
+        )
         outputs.append(json.loads((tmp_path / f"{name}.json").read_text()))
     assert outputs[0]["episode_rewards"] == outputs[1]["episode_rewards"]
     rows = list(csv.DictReader(open(tmp_path / "a.csv")))
@@ -106,8 +142,15 @@ def test_generalize_covers_the_grid(tmp_path, capsys):
 def test_compare_runs(tmp_path, capsys):
     for algo in ("drqn", "adrqn"):
         for seed in (0, 1):
-            train(algo=algo, timesteps=250, seed=seed, eval_episodes=1, output=tmp_path / "runs", progress_bar=False,
-                  hyperparams=TINY)
+            train(
+                algo=algo,
+                timesteps=250,
+                seed=seed,
+                eval_episodes=1,
+                output=tmp_path / "runs",
+                progress_bar=False,
+                hyperparams=TINY,
+            )
     runs = [str(p) for p in sorted((tmp_path / "runs").iterdir())]
     assert main(["compare", *runs, "--output", str(tmp_path / "cmp")]) == 0
     table = (tmp_path / "cmp" / "compare.md").read_text().splitlines()
@@ -122,8 +165,21 @@ def test_module_entry_point_help():
 
 
 def test_prev_reward_option_trains_and_evaluates(tmp_path, capsys):
-    code = main(["train", "--timesteps", "300", "--eval-episodes", "1", "--output", str(tmp_path), "--no-progress-bar",
-                 "--prev-reward", "--hyperparams", json.dumps(TINY)])
+    code = main(
+        [
+            "train",
+            "--timesteps",
+            "300",
+            "--eval-episodes",
+            "1",
+            "--output",
+            str(tmp_path),
+            "--no-progress-bar",
+            "--prev-reward",
+            "--hyperparams",
+            json.dumps(TINY),
+        ]
+    )
     assert code == 0
     model_path = tmp_path / "adrqn_CartPole-v1_flicker0.5_seed0" / "model.zip"
     assert "prev_reward" in ADRQN.load(model_path).observation_space.spaces

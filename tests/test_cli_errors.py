@@ -89,8 +89,15 @@ def test_an_existing_run_is_never_damaged(trained_run, capsys):
     # A misspelled key on an existing run name: refused before the Monitor log is opened.
     assert "unknown hyperparameter" in _error(capsys, [*base, "--hyperparams", '{"learnin_rate": 1}'])
     # --resume with what a checkpoint fixes: refused, naming the keys.
-    line = _error(capsys, [*base, "--resume", "--hyperparams",
-                           '{"buffer_size": 800, "sequence_length": 4, "policy_kwargs": {"lstm_hidden_size": 3}}'])
+    line = _error(
+        capsys,
+        [
+            *base,
+            "--resume",
+            "--hyperparams",
+            '{"buffer_size": 800, "sequence_length": 4, "policy_kwargs": {"lstm_hidden_size": 3}}',
+        ],
+    )
     assert "--resume cannot change buffer_size, policy_kwargs.lstm_hidden_size, sequence_length" in line
     after = {p: p.read_bytes() for p in trained_run.rglob("*") if p.is_file()}
     assert after == before and len(monitor.read_text().splitlines()) > 2
@@ -103,8 +110,14 @@ def test_resume_applies_what_a_checkpoint_allows(trained_run, tmp_path):
 
     run = tmp_path / trained_run.name
     shutil.copytree(trained_run, run)
-    results = train(timesteps=300, eval_episodes=1, output=tmp_path, progress_bar=False, resume=True,
-                    hyperparams={**TINY, "learning_rate": 5e-4, "exploration_final_eps": 0.2})  # same buffer: fine
+    results = train(
+        timesteps=300,
+        eval_episodes=1,
+        output=tmp_path,
+        progress_bar=False,
+        resume=True,
+        hyperparams={**TINY, "learning_rate": 5e-4, "exploration_final_eps": 0.2},
+    )  # same buffer: fine
     assert results["resumed_from"].endswith("model_200_steps.zip") and results["timesteps"] == 300
     model = ADRQN.load(run / "model.zip")
     assert model.learning_rate == 5e-4 and model.exploration_final_eps == 0.2
@@ -144,13 +157,15 @@ def test_console_script_prints_no_traceback_unless_debug(tmp_path):
     entry = [sys.executable, "-m", "sb3_adrqn", "train", "--flicker", "1.5"]
     plain = subprocess.run(entry, capture_output=True, text=True, cwd=tmp_path)
     assert plain.returncode == 2 and plain.stderr.strip() == "sb3-adrqn: error: flicker must be in [0, 1], got 1.5"
-    debug = subprocess.run([sys.executable, "-m", "sb3_adrqn", "--debug", *entry[3:]], capture_output=True, text=True,
-                           cwd=tmp_path)
+    debug = subprocess.run(
+        [sys.executable, "-m", "sb3_adrqn", "--debug", *entry[3:]], capture_output=True, text=True, cwd=tmp_path
+    )
     assert debug.returncode != 0 and "Traceback" in debug.stderr and "UsageError" in debug.stderr
     # Warnings read as one line too.
     (tmp_path / "half").mkdir()
-    compare = subprocess.run([sys.executable, "-m", "sb3_adrqn", "compare", "half"], capture_output=True, text=True,
-                             cwd=tmp_path)
+    compare = subprocess.run(
+        [sys.executable, "-m", "sb3_adrqn", "compare", "half"], capture_output=True, text=True, cwd=tmp_path
+    )
     assert compare.returncode == 2 and compare.stderr.splitlines()[0].startswith("sb3-adrqn: warning: skipping half")
 
 

@@ -53,9 +53,21 @@ def make_env():
 
 def make_model():
     # learning_rate=0: the weights stay as they are, so that the stored acting LSTM states can be checked below.
-    return DRQN("MlpLstmPolicy", make_env(), policy_kwargs=dict(lstm_hidden_size=8), learning_starts=10, buffer_size=4000,
-                batch_size=4, train_freq=3, sequence_length=4, target_update_interval=7, learning_rate=0.0,
-                stored_state=True, seed=0, device="cpu")
+    return DRQN(
+        "MlpLstmPolicy",
+        make_env(),
+        policy_kwargs=dict(lstm_hidden_size=8),
+        learning_starts=10,
+        buffer_size=4000,
+        batch_size=4,
+        train_freq=3,
+        sequence_length=4,
+        target_update_interval=7,
+        learning_rate=0.0,
+        stored_state=True,
+        seed=0,
+        device="cpu",
+    )
 
 
 def assert_consistent(model):
@@ -88,7 +100,6 @@ def assert_consistent(model):
                 np.testing.assert_array_equal(model._last_obs[e], obs[buf.pos, e])
 
 
-
 def raising_once(function, after=False, skip=3):
     """``function``, except that its (skip + 1)-th call raises KeyboardInterrupt (before or after doing its work)."""
     calls = itertools.count()
@@ -105,18 +116,38 @@ def raising_once(function, after=False, skip=3):
 
 # Each call of one step of collect_rollouts (and of train), by the object and attribute patched.
 POINTS = [
-    ("model", "_sample_action", False), ("model", "predict", False), ("policy", "predict", True),
-    ("env", "step", False), ("env", "step", True), ("env1", "step", False), ("env1", "step", True),
-    ("callback", None, False), ("model", "_update_info_buffer", False), ("model", "_store_transition", False),
-    ("buffer", "add", False), ("buffer", "add", True), ("buffer", "_write", False),
-    ("model", "_update_current_progress_remaining", False), ("model", "_on_step", False), ("model", "_on_step", True),
-    ("model", "train", False), ("optimizer", "step", False), ("optimizer", "step", True), ("model", "dump_logs", False),
+    ("model", "_sample_action", False),
+    ("model", "predict", False),
+    ("policy", "predict", True),
+    ("env", "step", False),
+    ("env", "step", True),
+    ("env1", "step", False),
+    ("env1", "step", True),
+    ("callback", None, False),
+    ("model", "_update_info_buffer", False),
+    ("model", "_store_transition", False),
+    ("buffer", "add", False),
+    ("buffer", "add", True),
+    ("buffer", "_write", False),
+    ("model", "_update_current_progress_remaining", False),
+    ("model", "_on_step", False),
+    ("model", "_on_step", True),
+    ("model", "train", False),
+    ("optimizer", "step", False),
+    ("optimizer", "step", True),
+    ("model", "dump_logs", False),
 ]
 
 
 def interrupt_once(model, where, name, after, tmp_path):
-    targets = dict(model=model, policy=model.policy, env=model.env, env1=model.env.envs[1], buffer=model.replay_buffer,
-                   optimizer=model.policy.optimizer)
+    targets = dict(
+        model=model,
+        policy=model.policy,
+        env=model.env,
+        env1=model.env.envs[1],
+        buffer=model.replay_buffer,
+        optimizer=model.policy.optimizer,
+    )
     callback = None
     if where == "callback":
         callback = InterruptAt(4)

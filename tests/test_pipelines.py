@@ -25,9 +25,20 @@ def test_flicker_atari_pipeline_shapes_and_semantics():
 
 
 def test_atari_end_to_end_small_scale(tmp_path):
-    results = train(env="PongNoFrameskip-v4", timesteps=120, eval_episodes=1, output=tmp_path, progress_bar=False,
-                    hyperparams=dict(learning_starts=60, buffer_size=1000, batch_size=2, train_freq=30,
-                                     policy_kwargs=dict(lstm_hidden_size=32, action_embedding_dim=16)))
+    results = train(
+        env="PongNoFrameskip-v4",
+        timesteps=120,
+        eval_episodes=1,
+        output=tmp_path,
+        progress_bar=False,
+        hyperparams=dict(
+            learning_starts=60,
+            buffer_size=1000,
+            batch_size=2,
+            train_freq=30,
+            policy_kwargs=dict(lstm_hidden_size=32, action_embedding_dim=16),
+        ),
+    )
     model = ADRQN.load(results["model_path"])
     assert model.observation_space["obs"].shape == (1, 84, 84)
     assert model.policy.q_net.features_extractor.obs_features_dim == 3136
@@ -39,8 +50,14 @@ def test_minatar_pipeline(tmp_path):
     pytest.importorskip("minatar")
     env = make_env("MinAtar/Breakout-v1", flicker=0.5, seed=0, prev_action=False)
     assert env.observation_space.dtype == np.uint8 and env.observation_space.shape == (10, 10, 4)
-    model = DRQN("CnnLstmPolicy", env, learning_starts=50, buffer_size=1000, batch_size=4,
-                 policy_kwargs=dict(features_extractor_kwargs=dict(conv_layers=[(8, 3, 1)]), lstm_hidden_size=16))
+    model = DRQN(
+        "CnnLstmPolicy",
+        env,
+        learning_starts=50,
+        buffer_size=1000,
+        batch_size=4,
+        policy_kwargs=dict(features_extractor_kwargs=dict(conv_layers=[(8, 3, 1)]), lstm_hidden_size=16),
+    )
     assert model.observation_space.shape == (4, 10, 10)  # SB3 transposes the image to channel-first
     model.learn(150)
     path = tmp_path / "drqn.zip"

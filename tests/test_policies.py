@@ -28,8 +28,9 @@ ACTIONS = spaces.Discrete(N_ACTIONS)
 
 def make_policy(action_input="coupled", space=VEC, cls=MlpLstmPolicy, **kwargs):
     th.manual_seed(0)
-    return cls(space, ACTIONS, constant_fn(1e-3), lstm_hidden_size=16, action_embedding_dim=8, action_input=action_input,
-               **kwargs)
+    return cls(
+        space, ACTIONS, constant_fn(1e-3), lstm_hidden_size=16, action_embedding_dim=8, action_input=action_input, **kwargs
+    )
 
 
 def random_sequence(space, n_envs, steps, rng):

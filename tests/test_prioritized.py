@@ -149,8 +149,16 @@ def test_old_prioritized_burn_in_buffer_gets_fresh_priorities(tmp_path, wrapped)
     """A prioritised buffer pickled before burn-in windows were front-padded kept priorities for the old window starts
     (burn_in steps earlier); on load every stored start gets the max priority again and the write head none."""
     env = make_flicker_env("CartPole-v1", seed=0)
-    model = ADRQN("MlpLstmPolicy", env, policy_kwargs=SMALL, prioritized=True, burn_in=3, sequence_length=4, seed=0,
-                  **{**FAST, "buffer_size": 300 if wrapped else 2000})
+    model = ADRQN(
+        "MlpLstmPolicy",
+        env,
+        policy_kwargs=SMALL,
+        prioritized=True,
+        burn_in=3,
+        sequence_length=4,
+        seed=0,
+        **{**FAST, "buffer_size": 300 if wrapped else 2000},
+    )
     model.learn(400)
     buffer = model.replay_buffer
     assert buffer.full == wrapped

@@ -39,7 +39,6 @@ def test_same_seed_same_actions_and_rewards(n_envs):
         assert (p == q).all()
 
 
-
 def test_keyboard_interrupt_keeps_a_usable_model(tmp_path):
     env = make_flicker_env("CartPole-v1", flicker_prob=0.5, seed=0)
     model = ADRQN("MlpLstmPolicy", env, policy_kwargs=SMALL, **FAST)

@@ -33,8 +33,9 @@ def assert_same_run(resumed, uninterrupted):
     for key in ("num_timesteps", "episodes", "n_updates", "n_calls", "exploration_rate", "buffer_size"):
         assert resumed[key] == uninterrupted[key], key
     # The Monitors played the same episodes: those the checkpoint counted, then the same ones since the resume.
-    for start, since, full in zip(resumed["monitor_offset"], resumed["monitor_episodes"], uninterrupted["monitor_episodes"],
-                                  strict=True):
+    for start, since, full in zip(
+        resumed["monitor_offset"], resumed["monitor_episodes"], uninterrupted["monitor_episodes"], strict=True
+    ):
         assert start > 0 and start + len(since) == len(full) and since == full[start:]
     for name, value in uninterrupted["params"].items():
         np.testing.assert_allclose(resumed["params"][name], value, rtol=0, atol=1e-6, err_msg=name)
@@ -73,8 +74,15 @@ def test_unsupported_env_falls_back_to_a_reset_with_a_warning(tmp_path):
     def stacked():
         return VecFrameStack(DummyVecEnv([lambda: gym.make("CartPole-v1")]), 2)  # its frame stack is not saved
 
-    model = DRQN("MlpLstmPolicy", stacked(), policy_kwargs=dict(lstm_hidden_size=16), learning_starts=50, buffer_size=1000,
-                 batch_size=8, seed=0)
+    model = DRQN(
+        "MlpLstmPolicy",
+        stacked(),
+        policy_kwargs=dict(lstm_hidden_size=16),
+        learning_starts=50,
+        buffer_size=1000,
+        batch_size=8,
+        seed=0,
+    )
     model.learn(100)
     model.save(tmp_path / "model.zip")
     loaded = DRQN.load(tmp_path / "model.zip", env=stacked())
@@ -163,8 +171,15 @@ def test_checkpoint_size_stays_bounded_over_thousands_of_episodes(tmp_path):
     def make():
         return DummyVecEnv([lambda: Monitor(OneStepEnv())])
 
-    model = DRQN("MlpLstmPolicy", make(), policy_kwargs=dict(lstm_hidden_size=8), learning_starts=10**6, buffer_size=100,
-                 seed=0, device="cpu")
+    model = DRQN(
+        "MlpLstmPolicy",
+        make(),
+        policy_kwargs=dict(lstm_hidden_size=8),
+        learning_starts=10**6,
+        buffer_size=100,
+        seed=0,
+        device="cpu",
+    )
     sizes = {}
     for episodes in (200, 3000):
         model.learn(episodes - model.num_timesteps, reset_num_timesteps=False)

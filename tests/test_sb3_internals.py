@@ -32,10 +32,17 @@ def test_collect_rollouts_has_the_local_variables_read_from_callbacks():
 
 def test_collect_rollouts_runs_one_step_in_the_expected_order():
     source = inspect.getsource(OffPolicyAlgorithm.collect_rollouts)
-    order = ["self._sample_action(", "env.step(", "self.num_timesteps += env.num_envs", "callback.on_step()",
-             "self._update_info_buffer(infos, dones)", "self._store_transition(",
-             "self._update_current_progress_remaining(self.num_timesteps, self._total_timesteps)", "self._on_step()",
-             "self._episode_num += 1"]
+    order = [
+        "self._sample_action(",
+        "env.step(",
+        "self.num_timesteps += env.num_envs",
+        "callback.on_step()",
+        "self._update_info_buffer(infos, dones)",
+        "self._store_transition(",
+        "self._update_current_progress_remaining(self.num_timesteps, self._total_timesteps)",
+        "self._on_step()",
+        "self._episode_num += 1",
+    ]
     positions = [source.find(piece) for piece in order]
     assert -1 not in positions, [piece for piece, at in zip(order, positions, strict=True) if at < 0]
     assert positions == sorted(positions)
@@ -50,8 +57,15 @@ def test_store_transition_sets_last_obs_after_adding_to_the_buffer():
 def test_collection_state_and_counters_are_attributes_of_the_algorithm():
     model = DQN("MlpPolicy", gym.make("CartPole-v1"), learning_starts=10, buffer_size=100, device="cpu")
     model.learn(20)
-    for name in ("_last_obs", "_last_episode_starts", "_last_original_obs", "_vec_normalize_env", "_episode_num",
-                 "_total_timesteps", "_n_calls"):
+    for name in (
+        "_last_obs",
+        "_last_episode_starts",
+        "_last_original_obs",
+        "_vec_normalize_env",
+        "_episode_num",
+        "_total_timesteps",
+        "_n_calls",
+    ):
         assert hasattr(model, name), name
     assert model._n_calls == 20
     parameters = list(inspect.signature(BaseAlgorithm._update_current_progress_remaining).parameters)

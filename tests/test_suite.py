@@ -132,8 +132,11 @@ ROOT = Path(__file__).resolve().parent.parent
 def local_ray():
     ray = pytest.importorskip("ray")
     if not ray.is_initialized():
-        ray.init(num_cpus=2, include_dashboard=False,
-                 runtime_env={"env_vars": {"PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}})
+        ray.init(
+            num_cpus=2,
+            include_dashboard=False,
+            runtime_env={"env_vars": {"PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}},
+        )
     yield ray
     ray.shutdown()
 
@@ -179,7 +182,7 @@ def test_runner_writes_skips_finished_and_redoes_half_written_runs(tmp_path, loc
     cli.main(["--output", str(out), "--report-only", "--docs", str(docs), "--reps", "200"])
     text = (docs / "results.md").read_text()
     assert text.startswith("# Results\n\nkept\n") and text.endswith("after\n") and "\nold\n" not in text
-    section = text[text.index("<!-- suite -->"): text.index("<!-- /suite -->")]
+    section = text[text.index("<!-- suite -->") : text.index("<!-- /suite -->")]
     assert "pytest tiny" in section and "--report-only" in section and f"{os.cpu_count()} CPU cores" in section
     assert "| adrqn | 1 |" in section and "| dqn | 1 |" in section and "### FlickerCartPole-v1" in section
     assert "Missing runs: none." in section
@@ -189,8 +192,10 @@ def test_runner_writes_skips_finished_and_redoes_half_written_runs(tmp_path, loc
 
 def test_run_jobs_skips_jobs_whose_done_file_matches_and_reports_failures(tmp_path, local_ray):
     target, done = tmp_path / "out.json", tmp_path / "done.json"
-    jobs = [suite.Job(suite.write_json_atomic, {"path": str(target), "data": [1, 2]}, done, {"v": 1}, "write"),
-            suite.Job(suite.write_json_atomic, {"path": str(tmp_path / "bad.json"), "data": object()}, name="bad")]
+    jobs = [
+        suite.Job(suite.write_json_atomic, {"path": str(target), "data": [1, 2]}, done, {"v": 1}, "write"),
+        suite.Job(suite.write_json_atomic, {"path": str(tmp_path / "bad.json"), "data": object()}, name="bad"),
+    ]
     report = suite.run_jobs(jobs, raise_errors=False, log=None)
     assert report.ran == ["write"] and [name for name, _ in report.failed] == ["bad"]
     assert json.loads(target.read_text()) == [1, 2] and json.loads(done.read_text())["config"] == {"v": 1}
@@ -231,10 +236,12 @@ def _synthetic_runs(values):
 
 def test_aggregate_gives_the_known_iqm_and_probability_of_improvement():
     a, b = "FlickerCartPole-v1", "CartPoleNoVel-v1"
-    runs = _synthetic_runs({
-        "adrqn": {a: [0.1, 0.2, 0.3, 0.4], b: [0.5, 0.6, 0.7, 0.8], "TMaze-v0": [1.0]},
-        "drqn": {a: [0.2] * 4, b: [0.2] * 4},
-    })
+    runs = _synthetic_runs(
+        {
+            "adrqn": {a: [0.1, 0.2, 0.3, 0.4], b: [0.5, 0.6, 0.7, 0.8], "TMaze-v0": [1.0]},
+            "drqn": {a: [0.2] * 4, b: [0.2] * 4},
+        }
+    )
     randoms = {a: 0.0, b: 0.0, "TMaze-v0": 0.0}
     expected = {"tasks": [a, b, "TMaze-v0"], "algos": ["adrqn", "drqn"], "seeds": [0, 1, 2, 3, 4]}
     agg = suite.aggregate(runs, randoms, expected, reps=500)

@@ -34,8 +34,25 @@ def test_yaml_conventions():
 
 
 def _train(tmp_path, algo, env_id, *extra):
-    args = ["train", "--algo", algo, "--env", env_id, "-conf", str(CONFIGS / f"{algo}.yml"), "-f", str(tmp_path),
-            "--seed", "0", "--eval-freq", "-1", "--hyperparams", "learning_starts:100", "buffer_size:2000", *extra]
+    args = [
+        "train",
+        "--algo",
+        algo,
+        "--env",
+        env_id,
+        "-conf",
+        str(CONFIGS / f"{algo}.yml"),
+        "-f",
+        str(tmp_path),
+        "--seed",
+        "0",
+        "--eval-freq",
+        "-1",
+        "--hyperparams",
+        "learning_starts:100",
+        "buffer_size:2000",
+        *extra,
+    ]
     assert main(args) == 0
 
 
@@ -47,15 +64,47 @@ def test_train_then_enjoy(tmp_path, algo, env_id, capsys):
     assert (run / f"{env_id.replace('/', '-')}.zip").exists() or list(run.glob("*.zip"))
     assert "LstmPolicy" in (run / env_id.replace("/", "-") / "config.yml").read_text()
     capsys.readouterr()
-    assert main(["enjoy", "--algo", algo, "--env", env_id, "-f", str(tmp_path), "--no-render", "-n", "150",
-                 "--exp-id", "1", "--deterministic"]) == 0
+    assert (
+        main(
+            [
+                "enjoy",
+                "--algo",
+                algo,
+                "--env",
+                env_id,
+                "-f",
+                str(tmp_path),
+                "--no-render",
+                "-n",
+                "150",
+                "--exp-id",
+                "1",
+                "--deterministic",
+            ]
+        )
+        == 0
+    )
     if "Pong" not in env_id and "Acrobot" not in env_id:  # 150 steps end several CartPole / Breakout episodes
         assert "Episode Reward" in capsys.readouterr().out
 
 
 def test_zoo_features_a_dqn_user_relies_on(tmp_path):
-    _train(tmp_path, "adrqn", "FlickerCartPole-v1", "-n", "400", "--eval-freq", "200", "--eval-episodes", "2",
-           "--save-freq", "200", "--tensorboard-log", str(tmp_path / "tb"), "--save-replay-buffer")
+    _train(
+        tmp_path,
+        "adrqn",
+        "FlickerCartPole-v1",
+        "-n",
+        "400",
+        "--eval-freq",
+        "200",
+        "--eval-episodes",
+        "2",
+        "--save-freq",
+        "200",
+        "--tensorboard-log",
+        str(tmp_path / "tb"),
+        "--save-replay-buffer",
+    )
     run = tmp_path / "adrqn" / "FlickerCartPole-v1_1"
     assert (run / "evaluations.npz").exists() and (run / "best_model.zip").exists()
     assert list(run.glob("rl_model_*_steps.zip"))
@@ -66,9 +115,30 @@ def test_zoo_features_a_dqn_user_relies_on(tmp_path):
 
 def test_optimize_two_trials(tmp_path):
     storage = f"sqlite:///{tmp_path / 'study.db'}"
-    _train(tmp_path, "adrqn", "CartPoleNoVel-v1", "-n", "300", "--optimize", "--n-trials", "2", "--n-jobs", "1",
-           "--sampler", "random", "--pruner", "none", "--n-evaluations", "1", "--eval-episodes", "2",
-           "--storage", storage, "--study-name", "adrqn-test")
+    _train(
+        tmp_path,
+        "adrqn",
+        "CartPoleNoVel-v1",
+        "-n",
+        "300",
+        "--optimize",
+        "--n-trials",
+        "2",
+        "--n-jobs",
+        "1",
+        "--sampler",
+        "random",
+        "--pruner",
+        "none",
+        "--n-evaluations",
+        "1",
+        "--eval-episodes",
+        "2",
+        "--storage",
+        storage,
+        "--study-name",
+        "adrqn-test",
+    )
     import optuna
 
     study = optuna.load_study(study_name="adrqn-test", storage=storage)
@@ -87,11 +157,31 @@ def test_no_registry_override_warning(tmp_path):
     # process shows whether gymnasium warns "Overriding environment CartPoleNoVel-v1 already in registry".
     root = str(Path(__file__).resolve().parent.parent)
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([root, os.environ.get("PYTHONPATH", "")]), "PYTHONWARNINGS": "default"}
-    args = ["train", "--algo", "adrqn", "--env", "CartPoleNoVel-v1", "-conf", str(CONFIGS / "adrqn.yml"), "-f", str(tmp_path),
-            "--seed", "0", "--eval-freq", "-1", "--num-threads", "1", "--hyperparams", "learning_starts:100",
-            "buffer_size:2000", "-n", "200"]
-    run = subprocess.run([sys.executable, "-m", "sb3_adrqn.zoo", *args], cwd=tmp_path, env=env, capture_output=True,
-                         text=True, timeout=300)
+    args = [
+        "train",
+        "--algo",
+        "adrqn",
+        "--env",
+        "CartPoleNoVel-v1",
+        "-conf",
+        str(CONFIGS / "adrqn.yml"),
+        "-f",
+        str(tmp_path),
+        "--seed",
+        "0",
+        "--eval-freq",
+        "-1",
+        "--num-threads",
+        "1",
+        "--hyperparams",
+        "learning_starts:100",
+        "buffer_size:2000",
+        "-n",
+        "200",
+    ]
+    run = subprocess.run(
+        [sys.executable, "-m", "sb3_adrqn.zoo", *args], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300
+    )
     assert run.returncode == 0, run.stderr
     assert "Overriding environment" not in run.stderr + run.stdout
     assert (tmp_path / "adrqn" / "CartPoleNoVel-v1_1").is_dir()
@@ -117,8 +207,24 @@ def test_shipped_config_is_the_default_and_conf_overrides():
 
 
 def test_train_without_conf_uses_the_shipped_config(tmp_path):
-    args = ["train", "--algo", "adrqn", "--env", "CartPoleNoVel-v1", "-f", str(tmp_path), "--seed", "0",
-            "--eval-freq", "-1", "-n", "200", "--hyperparams", "learning_starts:100", "buffer_size:2000"]
+    args = [
+        "train",
+        "--algo",
+        "adrqn",
+        "--env",
+        "CartPoleNoVel-v1",
+        "-f",
+        str(tmp_path),
+        "--seed",
+        "0",
+        "--eval-freq",
+        "-1",
+        "-n",
+        "200",
+        "--hyperparams",
+        "learning_starts:100",
+        "buffer_size:2000",
+    ]
     assert main(args) == 0
     config = (tmp_path / "adrqn" / "CartPoleNoVel-v1_1" / "CartPoleNoVel-v1" / "config.yml").read_text()
     shipped = yaml.safe_load((CONFIGS / "adrqn.yml").read_text())["CartPoleNoVel-v1"]

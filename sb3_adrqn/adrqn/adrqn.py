@@ -77,8 +77,9 @@ def paper_hyperparameters(total_timesteps: int) -> dict[str, Any]:
         burn_in=0,
         stored_state=False,
         prioritized=False,
-        policy_kwargs=dict(optimizer_class=th.optim.Adadelta, optimizer_kwargs=dict(rho=0.95), lstm_hidden_size=512,
-                           action_embedding_dim=512),
+        policy_kwargs=dict(
+            optimizer_class=th.optim.Adadelta, optimizer_kwargs=dict(rho=0.95), lstm_hidden_size=512, action_embedding_dim=512
+        ),
     )
 
 
@@ -209,9 +210,7 @@ class ADRQN(DQN):
         if env is not None:
             env = maybe_make_env(env, verbose)
             if not isinstance(env.action_space, spaces.Discrete):
-                raise ValueError(
-                    f"{type(self).__name__} only supports Discrete action spaces, got {env.action_space}"
-                )
+                raise ValueError(f"{type(self).__name__} only supports Discrete action spaces, got {env.action_space}")
         if loss not in LOSSES:
             raise ValueError(f"loss must be one of {LOSSES}, got {loss!r}")
         buffer_size = check_integer("buffer_size", buffer_size, 1)
@@ -227,8 +226,10 @@ class ADRQN(DQN):
         exploration_initial_eps = check_fraction("exploration_initial_eps", exploration_initial_eps)
         exploration_final_eps = check_fraction("exploration_final_eps", exploration_final_eps)
         if not callable(learning_rate):  # 0 is allowed: frozen weights (the loss is still computed and logged)
-            if isinstance(learning_rate, bool) or not isinstance(learning_rate, (int, float, np.integer, np.floating)) or not (
-                np.isfinite(learning_rate) and learning_rate >= 0
+            if (
+                isinstance(learning_rate, bool)
+                or not isinstance(learning_rate, (int, float, np.integer, np.floating))
+                or not (np.isfinite(learning_rate) and learning_rate >= 0)
             ):
                 raise ValueError(f"learning_rate must be a finite number >= 0 or a schedule, got {learning_rate!r}")
             learning_rate = float(learning_rate)
@@ -322,15 +323,15 @@ class ADRQN(DQN):
             )
         given = self.replay_buffer_kwargs.get("sequence_length", window)
         if given != window:
-            raise ValueError(
-                f"replay_buffer_kwargs['sequence_length']={given} contradicts burn_in + sequence_length={window}"
-            )
+            raise ValueError(f"replay_buffer_kwargs['sequence_length']={given} contradicts burn_in + sequence_length={window}")
         if self.replay_buffer_kwargs.get("store_lstm_states", self.stored_state) != self.stored_state:
             raise ValueError("replay_buffer_kwargs['store_lstm_states'] contradicts stored_state")
         if self.replay_buffer_kwargs.get("burn_in", self.burn_in) != self.burn_in:
             raise ValueError("replay_buffer_kwargs['burn_in'] contradicts burn_in")
         self.replay_buffer_kwargs = {
-            **self.replay_buffer_kwargs, "sequence_length": window, "store_lstm_states": self.stored_state,
+            **self.replay_buffer_kwargs,
+            "sequence_length": window,
+            "store_lstm_states": self.stored_state,
             "burn_in": self.burn_in,
         }
         # SB3's OffPolicyAlgorithm knows ``n_steps`` too (for its NStepReplayBuffer) and would warn that it is ignored
@@ -370,9 +371,7 @@ class ADRQN(DQN):
             actions = flat.reshape(np.shape(actions))
         return actions, state
 
-    def _sample_action(
-        self, learning_starts: int, action_noise: Any = None, n_envs: int = 1
-    ) -> tuple[np.ndarray, np.ndarray]:
+    def _sample_action(self, learning_starts: int, action_noise: Any = None, n_envs: int = 1) -> tuple[np.ndarray, np.ndarray]:
         # The state advances on every step, warm-up steps included, so that it matches the stored history.
         # The next state is kept until the step is stored (with _last_obs): a step cut by an interrupt leaves it as it was.
         resume.begin_step(self)
@@ -545,16 +544,23 @@ class ADRQN(DQN):
             file.seek(max(file.seek(0, 2) - 128, 0))
             if buffer_file.is_buffer_file(head, file.read()):
                 meta, archive = buffer_file.read_meta(file, name)
-                self._check_replay_buffer(name, meta["buffer_class"], meta["observation_space"], meta["action_space"],
-                                          meta_attributes(meta))
+                self._check_replay_buffer(
+                    name, meta["buffer_class"], meta["observation_space"], meta["action_space"], meta_attributes(meta)
+                )
                 self.replay_buffer = buffer_file.restore_buffer(
-                    self._replay_buffer_classes()[meta["buffer_class"]], meta, archive, self.observation_space,
-                    self.action_space, self.device, name,
+                    self._replay_buffer_classes()[meta["buffer_class"]],
+                    meta,
+                    archive,
+                    self.observation_space,
+                    self.action_space,
+                    self.device,
+                    name,
                 )
                 return
             if not head.startswith(b"\x80"):
-                raise ValueError(f"{name} is neither a replay buffer file nor a pickle (empty, or not written by "
-                                 "save_replay_buffer?)")
+                raise ValueError(
+                    f"{name} is neither a replay buffer file nor a pickle (empty, or not written by save_replay_buffer?)"
+                )
             buffer_file.check_pickle(file, name)
             file.seek(0)
             warnings.warn(
@@ -572,13 +578,15 @@ class ADRQN(DQN):
             classes.append(self.replay_buffer_class)
         return {buffer_file.class_name(cls): cls for cls in classes}
 
-    def _check_replay_buffer(self, name: str, class_name: str, observation_space: Any, action_space: Any,
-                             attributes: dict[str, Any]) -> None:
+    def _check_replay_buffer(
+        self, name: str, class_name: str, observation_space: Any, action_space: Any, attributes: dict[str, Any]
+    ) -> None:
         """Raise a ``ValueError`` naming the file when a saved buffer's configuration is not this model's."""
         classes = self._replay_buffer_classes()
         if class_name not in classes:
-            raise ValueError(f"The replay buffer in {name} does not match this model: it is a {class_name}, not one "
-                             f"of {', '.join(classes)}")
+            raise ValueError(
+                f"The replay buffer in {name} does not match this model: it is a {class_name}, not one of {', '.join(classes)}"
+            )
         prioritized = issubclass(classes[class_name], PrioritizedSequenceReplayBuffer)
         problems = []
         for what, mine, theirs in (
@@ -593,8 +601,10 @@ class ADRQN(DQN):
             if mine != theirs:
                 if isinstance(mine, dict):  # a space: show it, not its description
                     mine = getattr(self, what)
-                problems.append(f"{what} is {_space_text(theirs) if isinstance(theirs, dict) else theirs} in the file "
-                                f"but {mine} in this model")
+                problems.append(
+                    f"{what} is {_space_text(theirs) if isinstance(theirs, dict) else theirs} in the file "
+                    f"but {mine} in this model"
+                )
         if problems:
             raise ValueError(f"The replay buffer in {name} does not match this model: " + "; ".join(problems))
 
@@ -602,8 +612,16 @@ class ADRQN(DQN):
         current = self.replay_buffer
         try:
             super().load_replay_buffer(file, truncate_last_traj)
-        except (AssertionError, EOFError, AttributeError, ImportError, IndexError, KeyError, TypeError,
-                pickle.UnpicklingError) as exc:
+        except (
+            AssertionError,
+            EOFError,
+            AttributeError,
+            ImportError,
+            IndexError,
+            KeyError,
+            TypeError,
+            pickle.UnpicklingError,
+        ) as exc:
             self.replay_buffer = current
             raise ValueError(f"{name} cannot be loaded as a replay buffer: {exc!r}") from exc
         loaded = self.replay_buffer
@@ -744,8 +762,12 @@ class ADRQN(DQN):
 
     def _excluded_save_params(self) -> list[str]:
         return [
-            *super()._excluded_save_params(), "_last_lstm_states", "_acting_state_in", "_warned_small_buffer",
-            "_logged_waiting", "_steps",
+            *super()._excluded_save_params(),
+            "_last_lstm_states",
+            "_acting_state_in",
+            "_warned_small_buffer",
+            "_logged_waiting",
+            "_steps",
         ]
 
 
@@ -847,4 +869,3 @@ class DDRQN(ADRQN):
     """
 
     default_action_input = "decoupled"
-

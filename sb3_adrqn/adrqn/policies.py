@@ -199,9 +199,7 @@ class RecurrentQNetwork(BaseModel):
         assert latent is not None
         return self.q_net(latent)
 
-    def _burn_in(
-        self, obs: PyTorchObs, lstm_states: TorchRNNStates | None, lengths: th.Tensor | None
-    ) -> TorchRNNStates:
+    def _burn_in(self, obs: PyTorchObs, lstm_states: TorchRNNStates | None, lengths: th.Tensor | None) -> TorchRNNStates:
         """The state after the real burn-in steps of each window (the last ``lengths[b]`` of ``obs[b]``)."""
         features = self._sequence_features(obs)
         batch, steps = features.shape[:2]
@@ -352,8 +350,12 @@ def _lstm_step(lstm: nn.LSTM, features: th.Tensor, state: TorchRNNStates) -> tup
         bias_ih = getattr(lstm, f"bias_ih_l{layer}") if lstm.bias else None
         bias_hh = getattr(lstm, f"bias_hh_l{layer}") if lstm.bias else None
         h_layer, c_layer = th.lstm_cell(
-            layer_input, (h[layer], c[layer]), getattr(lstm, f"weight_ih_l{layer}"), getattr(lstm, f"weight_hh_l{layer}"),
-            bias_ih, bias_hh,
+            layer_input,
+            (h[layer], c[layer]),
+            getattr(lstm, f"weight_ih_l{layer}"),
+            getattr(lstm, f"weight_hh_l{layer}"),
+            bias_ih,
+            bias_hh,
         )
         hs.append(h_layer)
         cs.append(c_layer)

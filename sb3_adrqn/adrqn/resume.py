@@ -56,7 +56,13 @@ if TYPE_CHECKING:
 
 #: The local variables of ``OffPolicyAlgorithm.collect_rollouts`` read while its callbacks run.
 ROLLOUT_LOCALS = (
-    "replay_buffer", "buffer_actions", "new_obs", "rewards", "dones", "infos", "num_collected_steps",
+    "replay_buffer",
+    "buffer_actions",
+    "new_obs",
+    "rewards",
+    "dones",
+    "infos",
+    "num_collected_steps",
     "num_collected_episodes",
 )
 #: A ``Monitor``'s per-episode lists. A checkpoint saves only their length (``monitor_episodes``): an exact resume needs
@@ -120,8 +126,7 @@ class TrackStepLocals(BaseCallback):
             steps.locals = {name: self.locals[name] for name in ROLLOUT_LOCALS}
             ended = int(np.sum(self.locals["dones"]))
             steps.episodes_after = self.model._episode_num + ended
-            steps.rollout_counts = (int(self.locals["num_collected_steps"]), int(self.locals["num_collected_episodes"]),
-                                    ended)
+            steps.rollout_counts = (int(self.locals["num_collected_steps"]), int(self.locals["num_collected_episodes"]), ended)
         steps.in_callback = True
         try:
             return self.callback.on_step()
@@ -151,8 +156,9 @@ def action_chosen(model: "ADRQN", next_lstm_states: RNNStates) -> None:
     model._steps.phase = STEPPING
 
 
-def store_transition(model: "ADRQN", store: Callable[[], None], update_info: Callable[[], None],
-                     new_obs: Any, dones: np.ndarray) -> None:
+def store_transition(
+    model: "ADRQN", store: Callable[[], None], update_info: Callable[[], None], new_obs: Any, dones: np.ndarray
+) -> None:
     """
     Store the step: the transition (``store``, SB3's ``_store_transition``: the replay buffer, then ``_last_obs``),
     the collection state (``_last_episode_starts``, ``_last_lstm_states``) and the info buffer (``update_info``), as
@@ -200,8 +206,9 @@ def store_step_early(model: "ADRQN") -> None:
     if steps.phase != STEPPED or steps.locals is None:
         return
     step = steps.locals
-    model._store_transition(step["replay_buffer"], step["buffer_actions"], step["new_obs"], step["rewards"],
-                            step["dones"], step["infos"])
+    model._store_transition(
+        step["replay_buffer"], step["buffer_actions"], step["new_obs"], step["rewards"], step["dones"], step["infos"]
+    )
 
 
 def info_buffer_deferred(model: "ADRQN") -> bool:
@@ -239,8 +246,9 @@ def recover_interrupted_step(model: "ADRQN") -> None:
         steps.end_step()
 
 
-def collect_rollouts(model: "ADRQN", collect: Callable[[TrainFreq], RolloutReturn], env: VecEnv,
-                     train_freq: TrainFreq) -> RolloutReturn:
+def collect_rollouts(
+    model: "ADRQN", collect: Callable[[TrainFreq], RolloutReturn], env: VecEnv, train_freq: TrainFreq
+) -> RolloutReturn:
     """
     SB3's ``collect_rollouts`` (``collect``, given the train frequency), made safe against ``KeyboardInterrupt``; after
     a resume from a mid-rollout checkpoint, the first call finishes that rollout.
@@ -258,8 +266,13 @@ def collect_rollouts(model: "ADRQN", collect: Callable[[TrainFreq], RolloutRetur
     return rollout
 
 
-def _collect_rollouts(steps: StepBookkeeping, pending: dict[str, Any] | None,
-                      collect: Callable[[TrainFreq], RolloutReturn], env: VecEnv, train_freq: TrainFreq) -> RolloutReturn:
+def _collect_rollouts(
+    steps: StepBookkeeping,
+    pending: dict[str, Any] | None,
+    collect: Callable[[TrainFreq], RolloutReturn],
+    env: VecEnv,
+    train_freq: TrainFreq,
+) -> RolloutReturn:
     if pending is None:
         return collect(train_freq)
     steps_before = pending["collected_steps"]
@@ -273,8 +286,11 @@ def _collect_rollouts(steps: StepBookkeeping, pending: dict[str, Any] | None,
         rollout = collect(TrainFreq(remaining, train_freq.unit))
     finally:
         steps.rollout_offset = (0, 0)
-    return RolloutReturn(rollout.episode_timesteps + steps_before * env.num_envs, rollout.n_episodes + episodes_before,
-                         rollout.continue_training)
+    return RolloutReturn(
+        rollout.episode_timesteps + steps_before * env.num_envs,
+        rollout.n_episodes + episodes_before,
+        rollout.continue_training,
+    )
 
 
 # -- checkpoints --------------------------------------------------------------------------------------------------
@@ -304,8 +320,11 @@ def capture(model: "ADRQN") -> dict[str, Any] | None:
     if steps.in_callback and steps.rollout_counts is not None:  # saved by a callback: SB3 finishes the step after it
         collected_steps, collected_episodes, episodes_ended = steps.rollout_counts
         offset_steps, offset_episodes = steps.rollout_offset
-        pending = dict(collected_steps=collected_steps + offset_steps,
-                       collected_episodes=collected_episodes + offset_episodes, episodes_ended=episodes_ended)
+        pending = dict(
+            collected_steps=collected_steps + offset_steps,
+            collected_episodes=collected_episodes + offset_episodes,
+            episodes_ended=episodes_ended,
+        )
     # saved_at: the wall-clock time of the snapshot, for logs that must be cut where it was taken.
     state: dict[str, Any] = dict(num_timesteps=int(model.num_timesteps), pending_step=pending, saved_at=time.time())
     try:
@@ -327,8 +346,12 @@ def capture(model: "ADRQN") -> dict[str, Any] | None:
     try:  # SB3 would cloudpickle anything that is not JSON: make sure nothing is
         json.dumps(state)
     except (TypeError, ValueError) as exc:
-        return {"num_timesteps": state["num_timesteps"], "pending_step": pending, "saved_at": state["saved_at"],
-                "unsupported": repr(exc)}
+        return {
+            "num_timesteps": state["num_timesteps"],
+            "pending_step": pending,
+            "saved_at": state["saved_at"],
+            "unsupported": repr(exc),
+        }
     return state
 
 

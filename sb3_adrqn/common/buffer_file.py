@@ -129,8 +129,11 @@ def write_buffer(buffer: Any, file: IO[bytes]) -> None:
     encoder = _Encoder()
     attributes = {name: value for name, value in vars(buffer).items() if name not in _REBUILT}
     meta = dict(
-        format=FORMAT, version=VERSION, buffer_class=class_name(type(buffer)),
-        observation_space=describe_space(buffer.observation_space), action_space=describe_space(buffer.action_space),
+        format=FORMAT,
+        version=VERSION,
+        buffer_class=class_name(type(buffer)),
+        observation_space=describe_space(buffer.observation_space),
+        action_space=describe_space(buffer.action_space),
         attributes=encoder(attributes, f"the {type(buffer).__name__} attribute"),
     )
     meta_bytes = np.frombuffer(json.dumps(meta).encode("utf-8"), dtype=np.uint8)
@@ -180,13 +183,16 @@ def read_meta(file: IO[bytes], name: str) -> tuple[dict[str, Any], Any]:
     tail = file.read(_TAIL)
     length, trailer = int.from_bytes(tail[:2], "little"), tail[2:]
     if length != _TRAILER or not trailer.startswith(_TRAILER_PREFIX):
-        raise ValueError(f"{name} is not a complete replay buffer file: its checksum is missing (truncated, or not "
-                         "completely written?)")
-    expected = trailer[len(_TRAILER_PREFIX):].decode("ascii", errors="replace")
+        raise ValueError(
+            f"{name} is not a complete replay buffer file: its checksum is missing (truncated, or not completely written?)"
+        )
+    expected = trailer[len(_TRAILER_PREFIX) :].decode("ascii", errors="replace")
     actual = _sha256(file, 0, size - _TAIL)
     if actual != expected:
-        raise ValueError(f"{name} is damaged: its SHA-256 checksum does not match its content (changed or corrupted "
-                         f"after it was written; {actual} != {expected})")
+        raise ValueError(
+            f"{name} is damaged: its SHA-256 checksum does not match its content (changed or corrupted "
+            f"after it was written; {actual} != {expected})"
+        )
     try:
         file.seek(0)
         archive = np.load(file, allow_pickle=False)
@@ -200,8 +206,15 @@ def read_meta(file: IO[bytes], name: str) -> tuple[dict[str, Any], Any]:
     return meta, archive
 
 
-def restore_buffer(cls: type, meta: dict[str, Any], archive: Any, observation_space: spaces.Space,
-                   action_space: spaces.Space, device: Any, name: str) -> Any:
+def restore_buffer(
+    cls: type,
+    meta: dict[str, Any],
+    archive: Any,
+    observation_space: spaces.Space,
+    action_space: spaces.Space,
+    device: Any,
+    name: str,
+) -> Any:
     """
     The buffer of a verified file, as a ``cls`` (the class it was saved from) holding the given spaces and device.
 
@@ -214,8 +227,11 @@ def restore_buffer(cls: type, meta: dict[str, Any], archive: Any, observation_sp
         raise ValueError(f"{name} cannot be read as a replay buffer file: {exc!r}") from exc
     buffer = cls.__new__(cls)
     vars(buffer).update(
-        observation_space=observation_space, action_space=action_space, device=get_device(device),
-        obs_shape=get_obs_shape(observation_space), action_dim=get_action_dim(action_space),
+        observation_space=observation_space,
+        action_space=action_space,
+        device=get_device(device),
+        obs_shape=get_obs_shape(observation_space),
+        action_dim=get_action_dim(action_space),
     )
     vars(buffer).update(attributes)
     return buffer

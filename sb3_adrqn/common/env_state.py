@@ -35,7 +35,13 @@ SAME_STATE_AS = {"PatchedTimeLimit": "TimeLimit"}
 
 #: Layers whose whole state lives in plain attributes.
 PLAIN_STATE_LAYERS: tuple[type, ...] = (
-    TimeLimit, OrderEnforcing, PassiveEnvChecker, Monitor, FlickerObservation, PrevActionWrapper, BinaryToImage
+    TimeLimit,
+    OrderEnforcing,
+    PassiveEnvChecker,
+    Monitor,
+    FlickerObservation,
+    PrevActionWrapper,
+    BinaryToImage,
 )
 #: Modules whose environments keep their whole state in plain attributes.
 PLAIN_STATE_MODULES = ("gymnasium.envs.classic_control.",)

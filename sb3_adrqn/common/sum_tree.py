@@ -83,6 +83,6 @@ class SumTree:
         total = self.total
         if not total > 0:
             raise ValueError("Cannot sample from a SumTree whose leaves are all zero")
-        uniform = (rng.random(batch_size) if rng is not None else np.random.random_sample(batch_size))
+        uniform = rng.random(batch_size) if rng is not None else np.random.random_sample(batch_size)
         mass = (np.arange(batch_size) + uniform) * (total / batch_size)
         return self.find(np.minimum(mass, np.nextafter(total, 0)))

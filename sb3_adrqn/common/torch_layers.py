@@ -146,7 +146,8 @@ def _too_small_for_nature_cnn(space: spaces.Space) -> bool:
     """Whether ``space`` (or a key of it) is an image smaller than the 36×36 that NatureCNN's kernels need."""
     subspaces = space.spaces.values() if isinstance(space, spaces.Dict) else [space]
     return any(
-        is_image_space(sub, check_channels=False) and min(sub.shape[1:]) < 36 for sub in subspaces  # type: ignore[index]
+        is_image_space(sub, check_channels=False) and min(sub.shape[1:]) < 36
+        for sub in subspaces  # type: ignore[index]
     )
 
 
