@@ -10,7 +10,11 @@ experiments.VECTOR_DEFAULTS, ``--base paper`` from paper_hyperparameters). Each 
 greedy episodes (``evaluate_policy``, ``deterministic=True``) on an eval env seeded ``1000 + seed`` before each
 evaluation; the mean training loss, Q-values and ε since the previous evaluation are logged beside it. ``--drift``
 adds the train/act mismatch check at the end: along one long greedy episode, the Q-values of the carried state
-against those recomputed from a zero state over the last ``sequence_length`` steps.
+against those recomputed from a zero state over the last ``sequence_length`` steps. ``--windowed`` plays every
+evaluation's episodes a second time acting the way the model is trained: each step's Q-values from a zero state over the
+last ``sequence_length`` steps (``windowed`` beside ``mean``); if the carried state's drift were what limits the scores,
+the windowed returns would be higher. A ``learning_rate`` of ``"lin_<x>"`` in ``--kwargs`` is a linear schedule from
+``x`` to 0, as in the RL Zoo.
 Results are appended to ``--results`` (default benchmarks/results/defaults_study.jsonl).
 """
 
@@ -27,6 +31,7 @@ import torch as th  # noqa: E402
 from stable_baselines3.common.callbacks import BaseCallback  # noqa: E402
 from stable_baselines3.common.env_util import make_vec_env  # noqa: E402
 from stable_baselines3.common.evaluation import evaluate_policy  # noqa: E402
+from stable_baselines3.common.utils import LinearSchedule  # noqa: E402
 
 import sb3_adrqn  # noqa: E402,F401  (registers the ids)
 from sb3_adrqn import ADRQN, paper_hyperparameters  # noqa: E402
@@ -63,10 +68,35 @@ class Timers:
         return wrapped
 
 
+def windowed_returns(model: ADRQN, env_id: str, seed: int, episodes: int) -> list[float]:
+    """Greedy episodes (env seeded ``seed + i``) acting on Q-values from a zero state over the last ``L`` steps."""
+    import gymnasium as gym
+
+    env = PrevActionWrapper(gym.make(env_id))
+    q_net, length, returns = model.q_net, model.sequence_length, []
+    for episode in range(episodes):
+        obs, _ = env.reset(seed=seed + episode)
+        history, done, total = [obs], False, 0.0
+        while not done:
+            window = history[-length:]
+            batch = {k: th.as_tensor(np.stack([o[k] for o in window])[None]) for k in window[0]}
+            with th.no_grad():
+                action = int(q_net.q_values_sequence(batch)[0, -1].argmax())
+            obs, reward, terminated, truncated, _ = env.step(action)
+            total += float(reward)
+            done = terminated or truncated
+            history.append(obs)
+        returns.append(total)
+    return returns
+
+
 class EvalLog(BaseCallback):
-    def __init__(self, eval_env, eval_seed: int, freq: int, episodes: int, timers: Timers | None) -> None:
+    def __init__(
+        self, eval_env, eval_seed: int, freq: int, episodes: int, timers: Timers | None, windowed_env: str | None = None
+    ) -> None:
         super().__init__()
         self.eval_env, self.eval_seed, self.freq, self.episodes, self.timers = eval_env, eval_seed, freq, episodes, timers
+        self.windowed_env = windowed_env
         self.evals: list[dict] = []
         self._seen = 0
         self.eval_wall = 0.0  # seconds spent evaluating (excluded from steps/s)
@@ -76,13 +106,17 @@ class EvalLog(BaseCallback):
             start = time.perf_counter()
             self.eval_env.seed(self.eval_seed)
             mean, std = evaluate_policy(self.model, self.eval_env, n_eval_episodes=self.episodes, deterministic=True)
-            self.eval_wall += time.perf_counter() - start
             row = dict(
                 t=int(self.num_timesteps),
                 mean=float(mean),
                 std=float(std),
                 eps=float(getattr(self.model, "exploration_rate", float("nan"))),
             )
+            if self.windowed_env is not None:
+                row["windowed"] = float(
+                    np.mean(windowed_returns(self.model, self.windowed_env, self.eval_seed, self.episodes))
+                )
+            self.eval_wall += time.perf_counter() - start
             if self.timers is not None and len(self.timers.stats) > self._seen:
                 chunk = np.array(self.timers.stats[self._seen :])
                 row.update(loss=float(chunk[:, 0].mean()), q=float(chunk[:, 1].mean()))
@@ -133,7 +167,8 @@ def run_adrqn(args, seed: int, kwargs: dict) -> dict:
     eval_env = make_vec_env(args.env, n_envs=1, seed=1000 + seed, wrapper_class=PrevActionWrapper)
     model = ADRQN("MlpLstmPolicy", env, seed=seed, device="cpu", **kwargs)
     timers = Timers(model)
-    callback = EvalLog(eval_env, 1000 + seed, 0 if args.speed else args.eval_freq, args.eval_episodes, timers)
+    freq = 0 if args.speed else args.eval_freq
+    callback = EvalLog(eval_env, 1000 + seed, freq, args.eval_episodes, timers, args.env if args.windowed else None)
     start = time.perf_counter()
     model.learn(args.timesteps, callback=callback)
     wall = time.perf_counter() - start
@@ -180,6 +215,7 @@ def main() -> None:
     parser.add_argument("--eval-episodes", type=int, default=5)
     parser.add_argument("--speed", action="store_true", help="no evaluations")
     parser.add_argument("--drift", action="store_true")
+    parser.add_argument("--windowed", action="store_true", help="each evaluation also acts from zero-state windows")
     parser.add_argument("--results", type=Path, default=RESULTS)
     args = parser.parse_args()
     th.set_num_threads(1)
@@ -190,6 +226,10 @@ def main() -> None:
     elif args.base == "paper":
         base = paper_hyperparameters(args.timesteps)
     kwargs = {**base, **extra}
+    if isinstance(kwargs.get("learning_rate"), str):  # "lin_1e-3": the RL Zoo's linear schedule to 0
+        kind, start = kwargs["learning_rate"].split("_")
+        assert kind == "lin", f"unknown learning-rate schedule {kwargs['learning_rate']!r}"
+        kwargs["learning_rate"] = LinearSchedule(float(start), 0.0, 1.0)
     if "policy_kwargs" in base and "policy_kwargs" in extra:
         kwargs["policy_kwargs"] = {**base["policy_kwargs"], **extra["policy_kwargs"]}
     args.results.parent.mkdir(parents=True, exist_ok=True)
@@ -213,7 +253,9 @@ def main() -> None:
         curve = " ".join(f"{e:.0f}" for e in evals)
         print(
             f"{args.name} {args.env} seed {seed}: {row['steps_per_s']:.0f} steps/s, wall {row['wall_s']:.0f}s, "
-            f"evals [{curve}]" + (f" drift {row['drift']}" if "drift" in row else ""),
+            f"evals [{curve}]"
+            + (" windowed [" + " ".join(f"{e['windowed']:.0f}" for e in row["evals"]) + "]" if args.windowed else "")
+            + (f" drift {row['drift']}" if "drift" in row else ""),
             flush=True,
         )
 
