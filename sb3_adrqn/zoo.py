@@ -124,8 +124,8 @@ def main(argv: list[str] | None = None) -> int:
     command, rest = argv[0], argv[1:]
     if command == "train":
         rest = default_config_args(rest)
-    program = sys.argv[0]
-    sys.argv = [f"{program} {command}", *rest]
+    original = sys.argv
+    sys.argv = [f"{original[0]} {command}", *rest]  # rl_zoo3 parses sys.argv
     try:
         if command == "train":
             from rl_zoo3.train import train
@@ -136,7 +136,7 @@ def main(argv: list[str] | None = None) -> int:
 
             enjoy()
     finally:
-        sys.argv = [program, *argv]
+        sys.argv = original
     return 0
 
 

@@ -40,10 +40,15 @@ def test_mlp_lstm_cartpole_multi_env(algo):
     env = make_flicker_env("CartPole-v1", n_envs=4, flicker_prob=0.5, seed=0)
     model = algo("MlpLstmPolicy", env, policy_kwargs=SMALL, seed=0, **FAST)
     model.learn(400)
-    assert model.num_timesteps >= 400
-    assert model.replay_buffer.n_envs == 4
-    assert model._last_lstm_states[0].shape == (1, 4, model.policy.lstm_state_shape[1])
+    assert model.num_timesteps == 400 and model.replay_buffer.pos == 100  # 100 steps of each of the 4 envs, one slot each
     assert model.policy.action_input == algo.default_action_input
+    states = model._last_lstm_states[0]
+    assert states.shape == (1, 4, model.policy.lstm_state_shape[1])
+    assert len({states[0, i].tobytes() for i in range(4)}) == 4  # each env carries its own state
+    buffer = model.replay_buffer
+    if "prev_action" in buffer.observations:  # each env's column holds that env's steps, in order
+        within = buffer.dones[:99] == 0  # step t + 1 continues the episode of step t
+        np.testing.assert_array_equal(buffer.observations["prev_action"][1:100][within], buffer.actions[:99][within])
 
 
 def test_drqn_runs_on_a_plain_env():
@@ -264,7 +269,9 @@ def test_burn_in_training():
     model = ADRQN("MlpLstmPolicy", env, policy_kwargs=SMALL, sequence_length=6, burn_in=4, **FAST)
     assert model.replay_buffer.sequence_length == 10  # windows of burn_in + sequence_length
     model.learn(200)
-    assert model._n_updates > 0 and np.isfinite(model.logger.name_to_value.get("train/loss", 0.0))
+    assert model._n_updates > 0
+    model.train(gradient_steps=1, batch_size=8)  # the logger's values are dumped at episode ends: one more update
+    assert np.isfinite(model.logger.name_to_value["train/loss"])
     with pytest.raises(ValueError, match="burn_in"):
         ADRQN("MlpLstmPolicy", env, burn_in=-1)
     assert model.replay_buffer.burn_in == 4
@@ -316,8 +323,22 @@ def test_n_steps_training():
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # SB3's "n_steps is ignored with a custom buffer" does not apply here
         model = ADRQN("MlpLstmPolicy", env, policy_kwargs=SMALL, n_steps=3, **FAST)
-    model.learn(200)
-    assert model._n_updates > 0
+    assert model.n_steps == 3  # kept through SB3's _setup_model, which knows an n_steps of its own
+    import sb3_adrqn.adrqn.adrqn as adrqn_module
+
+    used = []
+    original = adrqn_module.n_step_targets
+
+    def spy(rewards, dones, mask, next_q, gamma, n_steps):
+        used.append(n_steps)
+        return original(rewards, dones, mask, next_q, gamma, n_steps)
+
+    adrqn_module.n_step_targets = spy
+    try:
+        model.learn(200)
+    finally:
+        adrqn_module.n_step_targets = original
+    assert model._n_updates > 0 and used == [3] * model._n_updates  # every update's target is the 3-step one
     with pytest.raises(ValueError, match="n_steps"):
         ADRQN("MlpLstmPolicy", env, n_steps=0)
 
@@ -360,8 +381,34 @@ def test_stored_state_training_with_burn_in():
         sequence_length=5,
         **FAST,
     )
+    calls = []
+    original = model.q_net.q_values_sequence
+
+    def spy(obs, lstm_states=None, burn_in=0, burn_in_lengths=None):
+        calls.append((lstm_states is not None, burn_in))
+        return original(obs, lstm_states, burn_in, burn_in_lengths)
+
+    model.q_net.q_values_sequence = spy
     model.learn(200)
-    assert model._n_updates > 0
+    del model.q_net.q_values_sequence
+    assert model._n_updates > 0 and set(calls) == {(True, 2)}  # every update starts from the stored state, burns in 2
+    # The trained steps' Q-values equal a reference unroll: from the stored state at each window's first real step,
+    # the acting forward one step at a time over the real burn-in steps and then the trained ones.
+    np.random.seed(1)
+    data = model.replay_buffer.sample(16)
+    q_net = model.q_net
+    with th.no_grad():
+        batched = q_net.q_values_sequence(data.observations, data.lstm_states, 2, data.burn_in_lengths)
+        for b in range(16):
+            state = (data.lstm_states[0][:, b : b + 1], data.lstm_states[1][:, b : b + 1])
+            expected = []
+            for t in range(2 - int(data.burn_in_lengths[b]), 2 + 5):
+                obs = {k: v[b : b + 1, t] for k, v in data.observations.items()}
+                q, state = q_net(obs, state, th.zeros(1))
+                if t >= 2:
+                    expected.append(q[0])
+            real = data.mask[b, 2:].bool()
+            th.testing.assert_close(batched[b, :5][real], th.stack(expected)[real], rtol=1e-5, atol=1e-5)
     plain = ADRQN("MlpLstmPolicy", env, policy_kwargs=SMALL, **FAST)
     plain.learn(60)
     assert plain.replay_buffer.sample(4).lstm_states is None

@@ -59,7 +59,9 @@ def _train(tmp_path, algo, env_id, *extra):
 @pytest.mark.parametrize("algo,env_id", ENTRIES)
 def test_train_then_enjoy(tmp_path, algo, env_id, capsys):
     n_steps = "200" if "Pong" in env_id else "300"
+    argv = list(sys.argv)
     _train(tmp_path, algo, env_id, "-n", n_steps)
+    assert sys.argv == argv  # rl_zoo3 reads sys.argv: main() sets it for the call and puts the process's back
     run = tmp_path / algo / f"{env_id.replace('/', '-')}_1"
     assert (run / f"{env_id.replace('/', '-')}.zip").exists() or list(run.glob("*.zip"))
     assert "LstmPolicy" in (run / env_id.replace("/", "-") / "config.yml").read_text()
@@ -147,9 +149,10 @@ def test_optimize_two_trials(tmp_path):
 
 
 def test_usage_error():
+    argv = list(sys.argv)
     assert main([]) == 2
     assert main(["fly"]) == 2
-    assert sys.argv  # left intact
+    assert sys.argv == argv  # the Zoo's parser is given its own argv: the process's is left as it was
 
 
 def test_no_registry_override_warning(tmp_path):
