@@ -8,10 +8,13 @@ import types
 import typing
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Literal, Union
+from typing import TYPE_CHECKING, Any, Literal, Union
 
 import gymnasium as gym
 import numpy as np
+
+if TYPE_CHECKING:
+    from stable_baselines3.common.base_class import BaseAlgorithm
 
 
 class UsageError(ValueError):
@@ -145,7 +148,7 @@ def _check_keys(given: dict[str, Any], signature: inspect.Signature, where: str,
     return checked
 
 
-def check_hyperparams(algo_class: type, hyperparams: Any) -> dict[str, Any]:
+def check_hyperparams(algo_class: "type[BaseAlgorithm]", hyperparams: Any) -> dict[str, Any]:
     """
     Check ``--hyperparams`` against the algorithm's keywords (names and JSON types) and ``policy_kwargs`` against the
     policy's. Keywords that a CLI flag sets (``seed``, ``device``...) are refused with the flag to use.

@@ -188,7 +188,7 @@ def main(argv: list[str] | None = None) -> int:
         _run(args)
         return 0
     previous = warnings.formatwarning
-    warnings.formatwarning = _format_warning  # type: ignore[assignment]
+    warnings.formatwarning = _format_warning
     try:
         _run(args)
     except (UsageError, ValueError, FileNotFoundError, IsADirectoryError, PermissionError, ImportError) as exc:

@@ -9,11 +9,11 @@ import time
 import warnings
 import zipfile
 from pathlib import Path
-from typing import Any
+from typing import Any, TypedDict, cast
 
 import numpy as np
 from gymnasium import spaces
-from stable_baselines3.common.callbacks import CheckpointCallback, EvalCallback
+from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback, EvalCallback
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.vec_env import VecEnv, VecTransposeImage
@@ -85,6 +85,16 @@ def env_kind(env_id: str) -> str:
     if "NoFrameskip" in env_id or env_id.startswith("ALE/"):
         return "atari"
     return "vector"
+
+
+class _EnvKwargs(TypedDict):
+    """The keywords of :func:`make_env` that ``train`` passes to every env it makes of a run."""
+
+    n_envs: int
+    flicker: float
+    seed: int
+    prev_action: bool
+    prev_reward: bool
 
 
 def make_env(
@@ -352,7 +362,7 @@ def train(
     policy, kwargs = default_hyperparams(env)
     overrides = check_hyperparams(algo_class, dict(hyperparams or {}))
     run_dir = Path(output) / run_name(algo, env, flicker, seed)
-    env_kwargs = dict(n_envs=n_envs, flicker=flicker, seed=seed, prev_action=uses_action, prev_reward=prev_reward)
+    env_kwargs = _EnvKwargs(n_envs=n_envs, flicker=flicker, seed=seed, prev_action=uses_action, prev_reward=prev_reward)
 
     checkpoint = None
     if resume:
@@ -407,7 +417,7 @@ def train(
         model.set_env(train_env)
         probe_env.close()
         model.tensorboard_log = str(run_dir / "tb")
-    callbacks = []
+    callbacks: list[BaseCallback] = []
     if eval_freq > 0:
         eval_env = make_env(
             env,
@@ -531,8 +541,10 @@ def evaluate(
     saved_rate = model.exploration_rate
     model.exploration_rate = epsilon
     try:
-        rewards, lengths = evaluate_policy(
-            model, venv, n_eval_episodes=episodes, deterministic=epsilon == 0.0, return_episode_rewards=True
+        # return_episode_rewards=True: the per-episode lists (not the mean and std).
+        rewards, lengths = cast(
+            tuple[list[float], list[int]],
+            evaluate_policy(model, venv, n_eval_episodes=episodes, deterministic=epsilon == 0.0, return_episode_rewards=True),
         )
     finally:
         model.exploration_rate = saved_rate

@@ -7,10 +7,12 @@ pixel POMDPs small enough for a CPU), and ``TMaze-v0`` (:class:`sb3_adrqn.envs.T
 input, not part of the POMDP: add it with ``PrevActionWrapper`` (the Zoo YAMLs do it through ``env_wrapper``)."""
 
 import importlib.util
-from typing import Any
+from collections.abc import Callable
+from typing import Any, cast
 
 import gymnasium as gym
 import numpy as np
+from gymnasium.envs.registration import EnvCreator
 
 from sb3_adrqn.wrappers import BinaryToImage, FlickerObservation
 
@@ -33,7 +35,9 @@ def make_cartpole_no_velocity(**kwargs: Any) -> gym.Env:
 
         return MaskVelocityWrapper(env)
     except ImportError:
-        mask = np.ones(env.observation_space.shape, dtype=np.float32)
+        shape = env.observation_space.shape
+        assert shape is not None  # CartPole's Box
+        mask = np.ones(shape, dtype=np.float32)
         mask[list(CARTPOLE_VELOCITY_INDICES)] = 0.0
         return gym.wrappers.TransformObservation(env, lambda obs: obs * mask, env.observation_space)
 
@@ -43,12 +47,18 @@ def make_flicker_minatar(game: str, flicker_prob: float = 0.5, **kwargs: Any) ->
     return FlickerObservation(BinaryToImage(gym.make(f"MinAtar/{game}-v1", **kwargs)), flicker_prob=flicker_prob)
 
 
+def _entry_point(make: Callable[..., gym.Env]) -> EnvCreator:
+    """``make`` itself, typed as gymnasium's ``EnvCreator`` (``(**kwargs) -> Env``): gymnasium calls an entry point
+    with the spec's keywords only, and the ``kwargs`` registered with ``make`` supply its required arguments."""
+    return cast(EnvCreator, make)
+
+
 def register_envs() -> None:
     """Register the ids above (skipping those already registered), and MinAtar's own ``MinAtar/<Game>-v1`` ids when
     the ``minatar`` package is installed."""
     for env_id, base_id in FLICKER_IDS.items():
         if env_id not in gym.registry:
-            gym.register(env_id, entry_point=make_flicker, kwargs=dict(base_id=base_id, flicker_prob=0.5))
+            gym.register(env_id, entry_point=_entry_point(make_flicker), kwargs=dict(base_id=base_id, flicker_prob=0.5))
     if "CartPoleNoVel-v1" not in gym.registry:  # rl_zoo3 registers the same semantics under the same id
         gym.register("CartPoleNoVel-v1", entry_point=make_cartpole_no_velocity, max_episode_steps=None)
     if "TMaze-v0" not in gym.registry:  # its own time limit (max_steps), so that a time-out reports is_success
@@ -69,5 +79,7 @@ def register_envs() -> None:
     for game in MINATAR_GAMES:
         if f"FlickerMinAtar/{game}-v1" not in gym.registry:
             gym.register(
-                f"FlickerMinAtar/{game}-v1", entry_point=make_flicker_minatar, kwargs=dict(game=game, flicker_prob=0.5)
+                f"FlickerMinAtar/{game}-v1",
+                entry_point=_entry_point(make_flicker_minatar),
+                kwargs=dict(game=game, flicker_prob=0.5),
             )

@@ -34,7 +34,7 @@ import warnings
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -415,6 +415,7 @@ def build(algo: str, task: str, seed: int, device: str = "cpu") -> tuple[Any, An
     """
     from sb3_contrib import RecurrentPPO
     from stable_baselines3 import DQN
+    from stable_baselines3.common.base_class import BaseAlgorithm
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import VecFrameStack, VecNormalize
 
@@ -434,6 +435,7 @@ def build(algo: str, task: str, seed: int, device: str = "cpu") -> tuple[Any, An
     if normalize_kwargs is not None:
         env = VecNormalize(env, **normalize_kwargs)
         eval_env = VecNormalize(eval_env, **{**normalize_kwargs, "training": False, "norm_reward": False})
+    model: BaseAlgorithm
     if algo in ("adrqn", "drqn", "ddrqn"):
         cls = {"adrqn": ADRQN, "drqn": DRQN, "ddrqn": DDRQN}[algo]
         model = cls("MlpLstmPolicy", env, seed=seed, device=device)
@@ -475,8 +477,12 @@ def greedy_evaluation(model: Any, eval_env: Any, episodes: int, seed: int) -> di
             successes.append(bool(local_vars["info"]["is_success"]))
 
     eval_env.seed(seed)
-    returns, lengths = evaluate_policy(
-        model, eval_env, n_eval_episodes=episodes, deterministic=True, return_episode_rewards=True, callback=collect
+    # return_episode_rewards=True: the per-episode lists (not the mean and std).
+    returns, lengths = cast(
+        tuple[list[float], list[int]],
+        evaluate_policy(
+            model, eval_env, n_eval_episodes=episodes, deterministic=True, return_episode_rewards=True, callback=collect
+        ),
     )
     return {
         "mean_return": float(np.mean(returns)),
@@ -724,7 +730,7 @@ def run_suite(
         raise ValueError(f"Unknown tasks or algorithms: {unknown}")
     output = Path(output)
     output.mkdir(parents=True, exist_ok=True)
-    manifest = {
+    manifest: dict[str, Any] = {
         "command": command,
         "tasks": tasks,
         "algos": algos,
@@ -810,6 +816,7 @@ def random_score(task: str, cache: str | Path | None = None, episodes: int = 100
     scores = []
     for episode in range(episodes):
         env.reset(seed=seed + episode)
+        info: dict[str, Any]
         total, done, info = 0.0, False, {}
         while not done:
             _, reward, terminated, truncated, info = env.step(env.action_space.sample())

@@ -12,7 +12,7 @@ from typing import Any, SupportsFloat
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
-from stable_baselines3.common.type_aliases import GymResetReturn, GymStepReturn
+from stable_baselines3.common.type_aliases import GymResetReturn
 
 PREV_ACTION_KEY = "prev_action"
 PREV_REWARD_KEY = "prev_reward"
@@ -80,7 +80,7 @@ class FlickerObservation(gym.Wrapper):
         obs, info = self.env.reset(seed=seed, options=options)
         return self._flicker(obs, info), info
 
-    def step(self, action: Any) -> GymStepReturn:
+    def step(self, action: Any) -> tuple[np.ndarray, SupportsFloat, bool, bool, dict[str, Any]]:
         obs, reward, terminated, truncated, info = self.env.step(action)
         return self._flicker(obs, info), reward, terminated, truncated, info
 
@@ -132,6 +132,7 @@ class PrevActionWrapper(gym.Wrapper):
         # The key stores the action index in [0, n) so that SB3 one-hot encodes it.
         self._start = start
         action_space = spaces.Discrete(n_actions)
+        extra: dict[str, spaces.Space] = {PREV_ACTION_KEY: action_space}
         inner = env.observation_space
         if isinstance(inner, spaces.Dict):
             if PREV_ACTION_KEY in inner.spaces:
@@ -139,11 +140,9 @@ class PrevActionWrapper(gym.Wrapper):
             if prev_reward and PREV_REWARD_KEY in inner.spaces:
                 raise ValueError(f"The observation space already has a '{PREV_REWARD_KEY}' key: {inner}")
             self._nested = False
-            extra = {PREV_ACTION_KEY: action_space}
             base = dict(inner.spaces)
         else:
             self._nested = True
-            extra = {PREV_ACTION_KEY: action_space}
             base = {OBS_KEY: inner}
         if prev_reward:
             extra[PREV_REWARD_KEY] = spaces.Box(-np.inf, np.inf, shape=(1,), dtype=np.float32)

@@ -1,12 +1,14 @@
 """ADRQN: Action-specific Deep Recurrent Q-Network (Zhu, Li, Poupart, Miao 2017), with DRQN and DDRQN."""
 
+import io
 import json
 import os
 import pickle
 import warnings
 import zipfile
+from collections.abc import Iterable
 from pathlib import Path
-from typing import Any, ClassVar, Literal, TypeVar
+from typing import Any, ClassVar, Literal, TypedDict, TypeVar, cast
 
 import numpy as np
 import torch as th
@@ -28,6 +30,7 @@ from sb3_adrqn.adrqn.policies import (
     MlpLstmPolicy,
     MultiInputLstmPolicy,
     RecurrentDQNPolicy,
+    RecurrentQNetwork,
     slice_time,
 )
 from sb3_adrqn.checks import check_fraction, check_integer
@@ -38,6 +41,14 @@ from sb3_adrqn.common.interrupts import deferred_sigint, handling_sigint
 from sb3_adrqn.common.type_aliases import RNNStates
 
 SelfADRQN = TypeVar("SelfADRQN", bound="ADRQN")
+
+
+class _BurnIn(TypedDict):
+    """The burn-in keywords of :meth:`~sb3_adrqn.adrqn.policies.RecurrentQNetwork.q_values_sequence`."""
+
+    burn_in: int
+    burn_in_lengths: th.Tensor | None
+
 
 LOSSES = ("huber", "mse")
 
@@ -163,7 +174,10 @@ class ADRQN(DQN):
         "CnnLstmPolicy": CnnLstmPolicy,
         "MultiInputLstmPolicy": MultiInputLstmPolicy,
     }
-    policy: RecurrentDQNPolicy
+    # DQN declares a DQNPolicy and QNetworks; ADRQN's policies are RecurrentDQNPolicy (not a DQNPolicy subclass).
+    policy: RecurrentDQNPolicy  # type: ignore[assignment]
+    q_net: RecurrentQNetwork  # type: ignore[assignment]
+    q_net_target: RecurrentQNetwork  # type: ignore[assignment]
     replay_buffer: RecurrentSequenceReplayBuffer
     #: The ``action_input`` of the policy this class trains (subclasses DRQN and DDRQN fix it).
     default_action_input: ClassVar[str] = "coupled"
@@ -248,7 +262,7 @@ class ADRQN(DQN):
                 "Use ADRQN with policy_kwargs=dict(action_input=...) to pick another variant."
             )
         super().__init__(
-            policy,
+            policy,  # type: ignore[arg-type]  # DQN's policy argument is typed as a DQNPolicy
             env,
             learning_rate=learning_rate,
             buffer_size=buffer_size,
@@ -343,7 +357,7 @@ class ADRQN(DQN):
             self.n_steps = n_steps
 
     # -- acting --------------------------------------------------------------------------------------------------
-    def predict(  # type: ignore[override]
+    def predict(
         self,
         observation: np.ndarray | dict[str, np.ndarray],
         state: tuple[np.ndarray, ...] | None = None,
@@ -378,8 +392,9 @@ class ADRQN(DQN):
         if self.stored_state and self._last_lstm_states is not None:
             keep = (1.0 - np.asarray(self._last_episode_starts, dtype=np.float32))[None, :, None]
             self._acting_state_in = (self._last_lstm_states[0] * keep, self._last_lstm_states[1] * keep)
+        assert self._last_obs is not None, "self._last_obs was not set"  # as SB3's _sample_action asserts
         actions, next_states = self.predict(
-            self._last_obs,  # type: ignore[arg-type]
+            self._last_obs,
             state=self._last_lstm_states,
             episode_start=self._last_episode_starts,
             deterministic=False,
@@ -427,7 +442,7 @@ class ADRQN(DQN):
         wrapper.init_callback(self)
         return wrapper
 
-    def collect_rollouts(  # type: ignore[override]
+    def collect_rollouts(
         self,
         env: VecEnv,
         callback: BaseCallback,
@@ -471,7 +486,7 @@ class ADRQN(DQN):
             self._last_lstm_states = (zeros, zeros.copy())
         return result
 
-    def save(self, path: Any, exclude: list[str] | None = None, include: list[str] | None = None) -> None:
+    def save(self, path: Any, exclude: Iterable[str] | None = None, include: Iterable[str] | None = None) -> None:
         """
         SB3's ``save``; the file also holds, as plain JSON data, what an exact resume needs: the envs' running
         episodes (when every layer of the env supports it, see :mod:`sb3_adrqn.common.env_state`), the global random
@@ -489,8 +504,8 @@ class ADRQN(DQN):
             if target is None:  # a file object
                 super().save(path, exclude, include)
             else:
-                with atomic_write(target) as file:
-                    super().save(file, exclude, include)
+                with atomic_write(target) as file:  # a binary file: an io.BufferedWriter
+                    super().save(cast(io.BufferedIOBase, file), exclude, include)
         finally:
             if live:
                 self._resume_state = None
@@ -514,7 +529,7 @@ class ADRQN(DQN):
             buffer_file.write_buffer(self.replay_buffer, file)
 
     @classmethod
-    def load(cls, path: Any, *args: Any, **kwargs: Any) -> Any:  # type: ignore[override]
+    def load(cls, path: Any, *args: Any, **kwargs: Any) -> Any:
         """
         SB3's ``load`` (same arguments), with a ``ValueError`` that names the file when it is truncated or corrupted.
         A ``.zip`` holds cloudpickled objects: loading one runs code from it, so only load files you trust.
@@ -685,7 +700,7 @@ class ADRQN(DQN):
             actions, rewards, dones, mask = (x[:, burn_in:] for x in (data.actions, data.rewards, data.dones, data.mask))
             n_valid = mask.sum().clamp(min=1.0)
             start_state = data.lstm_states if self.stored_state else None  # None: the paper's zero state
-            burn = dict(burn_in=burn_in, burn_in_lengths=data.burn_in_lengths)
+            burn = _BurnIn(burn_in=burn_in, burn_in_lengths=data.burn_in_lengths)
             if self.double_q:
                 # One online pass over all L + 1 observations serves both the current Q-values (steps 0..L-1, with
                 # gradient) and the choice of the next actions (steps 1..L, detached).
@@ -728,8 +743,9 @@ class ADRQN(DQN):
                 priorities = sequence_priorities(current_q.detach() - target_q, mask, self.priority_eta).cpu().numpy()
             with deferred_sigint():  # an update is applied whole (weights, priorities, count) or not at all
                 self.policy.optimizer.step()
-                if self.prioritized:
-                    self.replay_buffer.update_priorities(data.indices, priorities)  # type: ignore[attr-defined]
+                if self.prioritized:  # a PrioritizedSequenceReplayBuffer (checked in _setup_model)
+                    assert data.indices is not None  # asserted with the weights above
+                    cast(PrioritizedSequenceReplayBuffer, self.replay_buffer).update_priorities(data.indices, priorities)
                 self._n_updates += 1
             losses.append(loss.detach())
             q_means.append((current_q.detach() * mask).sum() / n_valid)
@@ -741,7 +757,7 @@ class ADRQN(DQN):
             self.logger.record("train/loss", float(stats[0]))
             self.logger.record("train/q_values", float(stats[1]))
 
-    def learn(  # type: ignore[override]
+    def learn(
         self: SelfADRQN,
         total_timesteps: int,
         callback: MaybeCallback = None,

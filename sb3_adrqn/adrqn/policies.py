@@ -2,7 +2,7 @@
 
 from collections.abc import Iterator
 from contextlib import contextmanager
-from typing import Any, Literal
+from typing import Any, Literal, cast
 
 import numpy as np
 import torch as th
@@ -463,6 +463,7 @@ class RecurrentDQNPolicy(BasePolicy):
         self.q_net_target = self.make_q_net()
         self.q_net_target.load_state_dict(self.q_net.state_dict())
         self.q_net_target.set_training_mode(False)
+        # SB3's BasePolicy types optimizer_class as type[Optimizer], whose __init__ takes no lr (SB3 ignores it too).
         self.optimizer = self.optimizer_class(  # type: ignore[call-arg]
             self.q_net.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs
         )
@@ -489,12 +490,12 @@ class RecurrentDQNPolicy(BasePolicy):
         """``(n_layers, state_size)`` of one env's hidden (and cell) state."""
         return self.q_net.lstm_state_shape
 
-    def forward(  # type: ignore[override]
+    def forward(
         self, obs: PyTorchObs, lstm_states: TorchRNNStates, episode_starts: th.Tensor, deterministic: bool = True
     ) -> tuple[th.Tensor, TorchRNNStates]:
         return self._predict(obs, lstm_states, episode_starts, deterministic)
 
-    def _predict(  # type: ignore[override]
+    def _predict(  # type: ignore[override]  # BasePolicy._predict takes no LSTM state and returns the actions only
         self, observation: PyTorchObs, lstm_states: TorchRNNStates, episode_starts: th.Tensor, deterministic: bool = True
     ) -> tuple[th.Tensor, TorchRNNStates]:
         q_values, states = self.q_net(observation, lstm_states, episode_starts)
@@ -587,10 +588,11 @@ class RecurrentDQNPolicy(BasePolicy):
         The device of the online network's LSTM. SB3's ``BaseModel.device`` walks the module tree to its first
         parameter, and ``predict`` asks for the device at every step; the policy lives on one device.
         """
-        q_net = self._modules.get("q_net")
+        q_net = cast("RecurrentQNetwork | None", self._modules.get("q_net"))
         if q_net is None:  # while the networks are being built
             return super().device
-        return q_net.lstm.weight_ih_l0.device
+        # nn.LSTM registers its weights as parameters, which torch's stubs type as Tensor | Module.
+        return cast(th.Tensor, q_net.lstm.weight_ih_l0).device
 
 
 def check_observation(observation: Any) -> None:
@@ -632,7 +634,9 @@ class CnnLstmPolicy(RecurrentDQNPolicy):
     """
 
     def __init__(self, *args: Any, features_extractor_class: type[BaseFeaturesExtractor] = PaperCNN, **kwargs: Any) -> None:
-        super().__init__(*args, features_extractor_class=features_extractor_class, **kwargs)
+        # Through kwargs: mypy cannot tell that *args stops before features_extractor_class.
+        kwargs["features_extractor_class"] = features_extractor_class
+        super().__init__(*args, **kwargs)
 
 
 class MultiInputLstmPolicy(RecurrentDQNPolicy):
@@ -647,4 +651,6 @@ class MultiInputLstmPolicy(RecurrentDQNPolicy):
     def __init__(
         self, *args: Any, features_extractor_class: type[BaseFeaturesExtractor] = CombinedExtractor, **kwargs: Any
     ) -> None:
-        super().__init__(*args, features_extractor_class=features_extractor_class, **kwargs)
+        # Through kwargs: mypy cannot tell that *args stops before features_extractor_class.
+        kwargs["features_extractor_class"] = features_extractor_class
+        super().__init__(*args, **kwargs)

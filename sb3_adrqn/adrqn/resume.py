@@ -333,7 +333,7 @@ def capture(model: "ADRQN") -> dict[str, Any] | None:
         envs.update(seeds=env_state.encode(base._seeds), options=env_state.encode(base._options))
     except env_state.EnvStateUnsupported as exc:
         return {**state, "unsupported": str(exc)}
-    space_rng = model.action_space._np_random  # type: ignore[union-attr]
+    space_rng = model.action_space._np_random
     state.update(
         env=envs,
         monitor_episodes=_monitor_episode_counts(model.env),
@@ -392,7 +392,7 @@ def restore(model: "ADRQN", state: dict[str, Any]) -> bool:
             setattr(monitors[0], EPISODES_BEFORE_RESUME, int(count))
     env_state.set_rng_states(state["rng"])
     if state["action_space_rng"] is not None:
-        model.action_space._np_random = env_state.decode(state["action_space_rng"])  # type: ignore[union-attr]
+        model.action_space._np_random = env_state.decode(state["action_space_rng"])
     model._last_obs = env_state.decode(state["last_obs"])
     model._last_episode_starts = env_state.decode(state["last_episode_starts"])
     model._last_lstm_states = env_state.decode(state["lstm_states"])

@@ -64,8 +64,8 @@ def atomic_write(path: str | os.PathLike[str], mode: str = "wb") -> Iterator[IO[
     except OSError as exc:
         raise OSError(exc.errno, f"cannot write {path}: {exc.strerror or exc}", str(path)) from exc
     try:
-        kwargs = dict(encoding="utf-8") if mode == "w" else {}
-        with os.fdopen(fd, mode, **kwargs) as file:
+        encoding = "utf-8" if mode == "w" else None  # binary modes take no encoding (None is fdopen's default)
+        with os.fdopen(fd, mode, encoding=encoding) as file:
             yield file
             file.flush()
             os.fsync(file.fileno())

@@ -37,7 +37,7 @@ _TAIL = _TRAILER + 2  # with the comment length before it
 #: Attributes rebuilt from the model at load time (the spaces are checked against their description instead).
 _REBUILT = ("observation_space", "action_space", "device", "obs_shape", "action_dim")
 #: Classes whose instances are saved by their attributes.
-_OBJECTS: dict[str, type] = {"SumTree": SumTree}
+_OBJECTS: dict[str, type[object]] = {"SumTree": SumTree}
 
 
 def describe_space(space: spaces.Space) -> dict[str, Any]:
@@ -207,7 +207,7 @@ def read_meta(file: IO[bytes], name: str) -> tuple[dict[str, Any], Any]:
 
 
 def restore_buffer(
-    cls: type,
+    cls: type[object],
     meta: dict[str, Any],
     archive: Any,
     observation_space: spaces.Space,

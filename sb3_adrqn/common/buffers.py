@@ -1,7 +1,7 @@
 """Episode-aware replay that samples fixed-length windows of consecutive transitions ("random updates")."""
 
 import warnings
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import torch as th
@@ -63,7 +63,7 @@ class RecurrentSequenceReplayBuffer(ReplayBuffer):
         burn-in); they may reach before the episode start, as front padding.
     """
 
-    observations: ObsArray  # type: ignore[assignment]
+    observations: ObsArray  # type: ignore[assignment]  # SB3's ReplayBuffer declares an array; Dict spaces store a dict
     #: The class default serves buffers pickled before they had a burn-in (their windows had none).
     burn_in: int = 0
 
@@ -111,9 +111,7 @@ class RecurrentSequenceReplayBuffer(ReplayBuffer):
         self.handle_timeout_termination = handle_timeout_termination
 
         size, n = self.buffer_size, self.n_envs
-        self.observations = _map(
-            lambda _, key: np.zeros((size, n, *self._space(key).shape), self._space(key).dtype), self._keys()
-        )
+        self.observations = _map(lambda _, key: np.zeros((size, n, *self._shape(key)), self._space(key).dtype), self._keys())
         self.actions = np.zeros((size, n), dtype=np.int64)
         self.rewards = np.zeros((size, n), dtype=np.float32)
         # SB3 semantics: ``dones`` marks every episode end, ``timeouts`` those that were time-limit truncations.
@@ -122,7 +120,7 @@ class RecurrentSequenceReplayBuffer(ReplayBuffer):
         # Side store for terminal observations: slot index per (t, env), -1 when step t did not end an episode.
         self.terminal_slot = np.full((size, n), -1, dtype=np.int64)
         self.terminal_observations: ObsArray = _map(
-            lambda _, key: np.zeros((0, *self._space(key).shape), self._space(key).dtype), self._keys()
+            lambda _, key: np.zeros((0, *self._shape(key)), self._space(key).dtype), self._keys()
         )
         self._free_slots: list[int] = []
         self.store_lstm_states = store_lstm_states
@@ -147,14 +145,19 @@ class RecurrentSequenceReplayBuffer(ReplayBuffer):
         return None
 
     def _space(self, key: str | None) -> spaces.Space:
-        return self.observation_space if key is None else self.observation_space.spaces[key]  # type: ignore[index]
+        # A key is given only for a Dict observation space (see _keys).
+        return self.observation_space if key is None else cast(spaces.Dict, self.observation_space).spaces[key]
+
+    def _shape(self, key: str | None) -> tuple[int, ...]:
+        # The spaces a buffer stores (Box, Discrete, MultiBinary...) all have a shape; only Graph-like spaces have None.
+        return cast(tuple[int, ...], self._space(key).shape)
 
     @staticmethod
     def _obs_arrays(obs: Any) -> list[np.ndarray]:
         return list(obs.values()) if isinstance(obs, dict) else [obs]
 
     def _reshape_obs(self, obs: ObsArray) -> ObsArray:
-        return _map(lambda _, key: np.asarray(_get(obs, key)).reshape((self.n_envs, *self._space(key).shape)), self._keys())
+        return _map(lambda _, key: np.asarray(_get(obs, key)).reshape((self.n_envs, *self._shape(key))), self._keys())
 
     def _alloc_terminal_slots(self, count: int) -> np.ndarray:
         """Take ``count`` free slots of the terminal-observation store, growing it (doubling) when needed."""
@@ -186,7 +189,7 @@ class RecurrentSequenceReplayBuffer(ReplayBuffer):
         """
         self._acting_states = (np.asarray(states[0], dtype=np.float32), np.asarray(states[1], dtype=np.float32))
 
-    def add(  # type: ignore[override]
+    def add(
         self,
         obs: ObsArray,
         next_obs: ObsArray,
@@ -287,8 +290,9 @@ class RecurrentSequenceReplayBuffer(ReplayBuffer):
             if self.hidden_states is None:
                 self.hidden_states = np.zeros((self.buffer_size, *h.shape), dtype=np.float32)
                 self.cell_states = np.zeros((self.buffer_size, *c.shape), dtype=np.float32)
+            assert self.cell_states is not None  # allocated with hidden_states
             self.hidden_states[pos] = h
-            self.cell_states[pos] = c  # type: ignore[index]
+            self.cell_states[pos] = c
 
         self.pos = nxt
         if self.pos == 0:
@@ -317,7 +321,7 @@ class RecurrentSequenceReplayBuffer(ReplayBuffer):
         self.timeouts[last, open_envs] = 1.0
 
     # -- sampling ------------------------------------------------------------------------------------------------
-    def sample(  # type: ignore[override]
+    def sample(  # type: ignore[override]  # SB3's ReplayBuffer.sample returns ReplayBufferSamples
         self, batch_size: int, env: VecNormalize | None = None
     ) -> RecurrentSequenceReplayBufferSamples:
         """
@@ -394,21 +398,23 @@ class RecurrentSequenceReplayBuffer(ReplayBuffer):
         if self.handle_timeout_termination:
             dones = dones * (1.0 - self.timeouts[time_idx, env_col])
         dones = np.where(mask, dones, 0.0)
-        lstm_states = None
+        lstm_states: tuple[th.Tensor, th.Tensor] | None = None
         if self.store_lstm_states and self.hidden_states is not None:
+            assert self.cell_states is not None  # allocated with hidden_states
             # At each window's first real step; (B, n_layers, hidden) -> (n_layers, B, hidden), the layout nn.LSTM takes
             first = (starts - burn_in_lengths) % self.buffer_size
-            lstm_states = tuple(
-                self.to_torch(np.ascontiguousarray(np.swapaxes(arr[first, env_indices], 0, 1)))
-                for arr in (self.hidden_states, self.cell_states)
-            )
+
+            def stored(arr: np.ndarray) -> th.Tensor:
+                return self.to_torch(np.ascontiguousarray(np.swapaxes(arr[first, env_indices], 0, 1)))
+
+            lstm_states = (stored(self.hidden_states), stored(self.cell_states))
         return RecurrentSequenceReplayBufferSamples(
             observations=_map(lambda arr, _: self.to_torch(arr, copy=False), observations),
             actions=self.to_torch(actions, copy=False).long(),
             rewards=self.to_torch(rewards.astype(np.float32), copy=False),
             dones=self.to_torch(dones.astype(np.float32), copy=False),
             mask=self.to_torch(mask.astype(np.float32), copy=False),
-            lstm_states=lstm_states,  # type: ignore[arg-type]
+            lstm_states=lstm_states,
             burn_in_lengths=th.as_tensor(burn_in_lengths, dtype=th.int64) if burn_in else None,
         )
 
@@ -455,7 +461,7 @@ class PrioritizedSequenceReplayBuffer(RecurrentSequenceReplayBuffer):
             np.repeat([self.max_priority**self.alpha, 0.0], self.n_envs),
         )
 
-    def sample(  # type: ignore[override]
+    def sample(  # type: ignore[override]  # SB3's ReplayBuffer.sample returns ReplayBufferSamples, takes no beta
         self, batch_size: int, env: VecNormalize | None = None, beta: float = 0.4
     ) -> RecurrentSequenceReplayBufferSamples:
         """

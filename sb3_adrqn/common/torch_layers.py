@@ -1,6 +1,6 @@
 """Feature extractors: the paper's convolutional trunk and the (previous action, observation) pair encoder."""
 
-from typing import Any
+from typing import Any, cast
 
 import torch as th
 from gymnasium import spaces
@@ -145,9 +145,10 @@ def _takes_single_space(extractor_class: type[BaseFeaturesExtractor]) -> bool:
 def _too_small_for_nature_cnn(space: spaces.Space) -> bool:
     """Whether ``space`` (or a key of it) is an image smaller than the 36×36 that NatureCNN's kernels need."""
     subspaces = space.spaces.values() if isinstance(space, spaces.Dict) else [space]
+    # is_image_space holds for Box spaces only: the isinstance check adds nothing but the narrowing.
     return any(
-        is_image_space(sub, check_channels=False) and min(sub.shape[1:]) < 36
-        for sub in subspaces  # type: ignore[index]
+        isinstance(sub, spaces.Box) and is_image_space(sub, check_channels=False) and min(sub.shape[1:]) < 36
+        for sub in subspaces
     )
 
 
@@ -269,21 +270,24 @@ class ActionObservationExtractor(BaseFeaturesExtractor):
 
     def forward(self, observations: th.Tensor | dict[str, th.Tensor]) -> th.Tensor:
         source = self._obs_source
+        # Keys are only read from a Dict observation space (the previous action's, or a Dict env's).
+        keyed = cast(dict[str, th.Tensor], observations)
+        obs: th.Tensor | dict[str, th.Tensor]
         if source is None:
             obs = observations
         elif isinstance(source, str):
-            obs = observations[source]  # type: ignore[index]
+            obs = keyed[source]
         else:
-            obs = {key: observations[key] for key in source}  # type: ignore[index]
+            obs = {key: keyed[key] for key in source}
         if self._obs_wrap is not None:
-            obs = {self._obs_wrap: obs}  # type: ignore[dict-item]
+            obs = {self._obs_wrap: cast(th.Tensor, obs)}  # only a single (non-Dict) observation is wrapped
         obs_features = self.obs_extractor(obs)
         if self.action_embedding is None:
             return obs_features
-        prev_action = observations[PREV_ACTION_KEY]  # type: ignore[index]  # one-hot from SB3's preprocess_obs
+        prev_action = keyed[PREV_ACTION_KEY]  # one-hot from SB3's preprocess_obs
         action_input = prev_action.reshape(prev_action.shape[0], -1)
         if self._has_prev_reward:
-            prev_reward = observations[PREV_REWARD_KEY]  # type: ignore[index]
+            prev_reward = keyed[PREV_REWARD_KEY]
             action_input = th.cat([action_input, prev_reward.reshape(prev_reward.shape[0], -1).float()], dim=1)
         action_features = self.action_embedding(action_input)
         return th.cat([obs_features, action_features], dim=1)
