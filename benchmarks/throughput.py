@@ -317,8 +317,15 @@ def main():
     parser = argparse.ArgumentParser()
     parser.add_argument("--quick", action="store_true", help="tiny sizes, to check the script runs")
     parser.add_argument("--no-write", action="store_true")
+    parser.add_argument(
+        "--native-lstm",
+        action="store_true",
+        help="torch.backends.mkldnn.enabled = False for this process (PyTorch's native LSTM kernel; see lstm_kernels.py)",
+    )
     args = parser.parse_args()
     th.set_num_threads(os.cpu_count() or 1)
+    if args.native_lstm:
+        th.backends.mkldnn.enabled = False
     register_atari()
     rng = np.random.default_rng(0)
     quick = args.quick
@@ -443,7 +450,7 @@ def main():
         sp = collection_speed(n_collect, n_envs)
         out.append(f"| {n_envs} | {sp['adrqn']:.0f} | {sp['dqn']:.0f} | {sp['adrqn'] / sp['dqn']:.2f}× | {sp['floor']:.0f} |")
 
-    cmd = "python benchmarks/throughput.py" + (" --quick" if quick else "")
+    cmd = "python benchmarks/throughput.py" + (" --quick" if quick else "") + (" --native-lstm" if args.native_lstm else "")
     section = (
         f"<!-- {SECTION} -->\n## Throughput and memory (CPU)\n\n{header}\n\nCommand:\n\n```bash\n{cmd}\n```\n\n"
         + "\n".join(out)

@@ -1,3 +1,5 @@
+from contextlib import contextmanager
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -9,7 +11,6 @@ from sb3_adrqn.adrqn.policies import (
     MlpLstmPolicy,
     MultiInputLstmPolicy,
     _lstm_step,
-    _native_cpu_lstm,
     _run_lstm,
 )
 from sb3_adrqn.common.torch_layers import PaperCNN
@@ -209,23 +210,35 @@ def test_prev_reward_feeds_the_action_embedding():
     assert not th.allclose(q[0], q[1])
 
 
+@contextmanager
+def native_lstm_kernel():
+    """PyTorch's native LSTM kernel instead of oneDNN's, for this test only (a process-wide switch)."""
+    previous = th.backends.mkldnn.enabled
+    th.backends.mkldnn.enabled = False
+    try:
+        yield
+    finally:
+        th.backends.mkldnn.enabled = previous
+
+
 @pytest.mark.parametrize("layers,bias", [(1, True), (2, True), (3, False)])
 def test_acting_step_equals_nn_lstm_exactly(layers, bias):
     """The one-step path (th.lstm_cell per layer) gives nn.LSTM's outputs bit for bit, so acting is unchanged."""
     th.manual_seed(layers)
     lstm = th.nn.LSTM(37, 16, num_layers=layers, bias=bias, batch_first=True)
     x, h, c = th.randn(5, 1, 37), th.randn(layers, 5, 16), th.randn(layers, 5, 16)
-    with _native_cpu_lstm(x.device):
+    with native_lstm_kernel():
         out, (h_ref, c_ref) = lstm(x, (h, c))
     out_step, (h_step, c_step) = _lstm_step(lstm, x[:, 0], (h, c))
     assert th.equal(out, out_step) and th.equal(h_ref, h_step) and th.equal(c_ref, c_step)
     lstm.dropout = 0.5
     lstm.train()
     th.manual_seed(0)
-    with _native_cpu_lstm(x.device):
+    with native_lstm_kernel():
         expected = lstm(x, (h, c))[0]
     th.manual_seed(0)
-    assert th.equal(_run_lstm(lstm, x, (h, c))[0], expected)  # dropout between layers in training: nn.LSTM itself
+    with native_lstm_kernel():
+        assert th.equal(_run_lstm(lstm, x, (h, c))[0], expected)  # dropout between layers in training: nn.LSTM itself
 
 
 @pytest.mark.parametrize("action_input", ["coupled", "decoupled", "none"])
@@ -244,8 +257,11 @@ def test_acting_forward_matches_the_nn_lstm_path(action_input, monkeypatch):
 
     fast = roll()
     monkeypatch.setattr("sb3_adrqn.adrqn.policies._steps_as_cells", lambda lstm: False)
-    slow = roll()
+    with native_lstm_kernel():
+        slow = roll()
     assert th.equal(fast[0], slow[0]) and th.equal(fast[1][0], slow[1][0]) and th.equal(fast[1][1], slow[1][1])
+    onednn = roll()  # the default CPU kernel: the same function, up to float rounding
+    th.testing.assert_close(onednn[0], fast[0], rtol=1e-5, atol=1e-6)
 
 
 def test_policy_device_and_training_mode():

@@ -1,7 +1,5 @@
 """Recurrent Q-networks for ADRQN (coupled action-observation LSTM), DDRQN (decoupled streams) and DRQN."""
 
-from collections.abc import Iterator
-from contextlib import contextmanager
 from typing import Any, Literal, cast
 
 import numpy as np
@@ -288,26 +286,6 @@ class DuelingHead(nn.Module):
         return self.value(latent) + advantage - advantage.mean(dim=-1, keepdim=True)
 
 
-@contextmanager
-def _native_cpu_lstm(device: th.device) -> Iterator[None]:
-    """
-    Run ``nn.LSTM`` on PyTorch's native CPU kernel instead of oneDNN's: for these shapes oneDNN's RNN is about 10×
-    slower for one acting step (it re-lays out the weights on every call) and 2× slower for a training window
-    (see docs/benchmarks.md). The switch only lasts for the LSTM call; convolutions keep using oneDNN.
-    """
-    get_enabled = getattr(th._C, "_get_mkldnn_enabled", None)
-    set_enabled = getattr(th._C, "_set_mkldnn_enabled", None)
-    if device.type != "cpu" or get_enabled is None or set_enabled is None:
-        yield
-        return
-    previous = get_enabled()
-    set_enabled(False)
-    try:
-        yield
-    finally:
-        set_enabled(previous)
-
-
 def slice_time(obs: PyTorchObs, start: int, stop: int | None) -> PyTorchObs:
     """``obs[:, start:stop]`` for a tensor or a dict of tensors."""
     if isinstance(obs, dict):
@@ -321,13 +299,11 @@ def _run_lstm(
     """``lstm`` over ``features`` ``[B, T, F]``; with ``lengths``, as a packed sequence (final state only)."""
     if lengths is not None:
         packed = pack_padded_sequence(features, lengths, batch_first=True, enforce_sorted=False)
-        with _native_cpu_lstm(features.device):
-            _, (h, c) = lstm(packed, state)
+        _, (h, c) = lstm(packed, state)
         return None, (h, c)
     if features.shape[1] == 1 and state is not None and _steps_as_cells(lstm):
         return _lstm_step(lstm, features[:, 0], state)
-    with _native_cpu_lstm(features.device):
-        out, (h, c) = lstm(features, state)
+    out, (h, c) = lstm(features, state)
     return out, (h, c)
 
 
@@ -340,9 +316,9 @@ def _steps_as_cells(lstm: nn.LSTM) -> bool:
 def _lstm_step(lstm: nn.LSTM, features: th.Tensor, state: TorchRNNStates) -> tuple[th.Tensor, TorchRNNStates]:
     """
     One time step of ``lstm`` (``features`` ``[B, F]``, ``state`` each ``(n_layers, B, H)``) with ``th.lstm_cell``
-    per layer: the same two matrix products and gate arithmetic as PyTorch's native kernel, without the per-call work
-    of ``nn.LSTM`` (weight checks, sequence layout, the kernel switch). This is the acting step; on these shapes it is
-    a third of the LSTM's cost for one env on CPU (docs/benchmarks.md).
+    per layer: the same two matrix products and gate arithmetic as PyTorch's native LSTM kernel (bit for bit, tested),
+    without the per-call work of ``nn.LSTM`` (weight checks, sequence layout, oneDNN's weight re-layout on CPU). This
+    is the acting step; no process-wide setting is touched for it (docs/benchmarks.md, "LSTM kernels").
     """
     h, c = state
     layer_input, hs, cs = features, [], []
