@@ -209,6 +209,13 @@ class TMaze(gym.Env):
         return obs
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict]:
+        """
+        Start an episode at the corridor's start with a new cue (drawn from ``self.np_random``).
+
+        :param seed: Seed for ``self.np_random`` (``None`` keeps the current generator).
+        :param options: Unused.
+        :return: The first observation, which shows the cue, and an empty info dict.
+        """
         super().reset(seed=seed)
         self.cue = int(self.np_random.integers(2))
         self.position = 0
@@ -216,6 +223,13 @@ class TMaze(gym.Env):
         return self._observation(), {}
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        """
+        Move forward, or pick an arm at the junction.
+
+        :param action: ``0`` forward, ``1`` up, ``2`` down.
+        :return: ``(observation, reward, terminated, truncated, info)``; ``info["is_success"]`` at the end of an
+            episode.
+        """
         action = int(np.asarray(action).item())
         if not self.action_space.contains(action):
             raise ValueError(f"Invalid action {action} for {self.action_space}")

@@ -75,12 +75,14 @@ class FlickerObservation(gym.Wrapper):
         return self._blank.copy() if obscured else obs
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> GymResetReturn:
+        """Reset the env (a ``seed`` also reseeds the flicker generator); the first observation may be blanked."""
         if seed is not None:
             self.flicker_rng = np.random.default_rng(np.random.SeedSequence([seed, _FLICKER_SEED_SALT]))
         obs, info = self.env.reset(seed=seed, options=options)
         return self._flicker(obs, info), info
 
     def step(self, action: Any) -> tuple[np.ndarray, SupportsFloat, bool, bool, dict[str, Any]]:
+        """Step the env and blank the observation with probability ``flicker_prob`` (``info["obscured"]``)."""
         obs, reward, terminated, truncated, info = self.env.step(action)
         return self._flicker(obs, info), reward, terminated, truncated, info
 
@@ -102,6 +104,7 @@ class BinaryToImage(gym.ObservationWrapper):
         self.observation_space = spaces.Box(0, 255, shape=space.shape, dtype=np.uint8)
 
     def observation(self, observation: np.ndarray) -> np.ndarray:
+        """The grid as uint8: 255 where it is nonzero, 0 elsewhere."""
         return (np.asarray(observation) > 0).astype(np.uint8) * np.uint8(255)
 
 
@@ -157,10 +160,12 @@ class PrevActionWrapper(gym.Wrapper):
         return {**obs, **extra}
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> GymResetReturn:
+        """Reset the env; the previous action is ``noop_action`` (and the previous reward 0)."""
         obs, info = self.env.reset(seed=seed, options=options)
         return self._observation(obs, self.noop_action), info
 
     def step(self, action: Any) -> tuple[dict[str, Any], SupportsFloat, bool, bool, dict[str, Any]]:
+        """Step the env; the observation carries ``action`` (and this step's reward) as the previous one."""
         obs, reward, terminated, truncated, info = self.env.step(action)
         return self._observation(obs, int(np.asarray(action).item()), reward), reward, terminated, truncated, info
 

@@ -469,6 +469,15 @@ class RecurrentDQNPolicy(BasePolicy):
     def forward(
         self, obs: PyTorchObs, lstm_states: TorchRNNStates, episode_starts: th.Tensor, deterministic: bool = True
     ) -> tuple[th.Tensor, TorchRNNStates]:
+        """
+        Greedy actions for one step of a batch of envs, from the online network.
+
+        :param obs: Observations ``[n_envs, ...]``.
+        :param lstm_states: ``(h, c)``, each ``(n_layers, n_envs, state_size)``.
+        :param episode_starts: ``[n_envs]``, 1 where the observation is the first of an episode.
+        :param deterministic: Unused (the policy is greedy; ε-exploration is the algorithm's).
+        :return: The actions ``[n_envs]`` and the new state.
+        """
         return self._predict(obs, lstm_states, episode_starts, deterministic)
 
     def _predict(  # type: ignore[override]  # BasePolicy._predict takes no LSTM state and returns the actions only

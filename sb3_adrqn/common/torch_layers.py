@@ -77,6 +77,10 @@ class PaperCNN(BaseFeaturesExtractor):
         self._out_positions = int(n_flatten) // self._convs[-1].out_channels if self._convs else 0
 
     def forward(self, observations: th.Tensor) -> th.Tensor:
+        """
+        :param observations: Frames ``[batch, C, H, W]``.
+        :return: Features ``[batch, features_dim]``.
+        """
         features = self._conv_features(observations)
         return features if self.linear is None else self.linear(features)
 
@@ -269,6 +273,10 @@ class ActionObservationExtractor(BaseFeaturesExtractor):
                 raise exc from None
 
     def forward(self, observations: th.Tensor | dict[str, th.Tensor]) -> th.Tensor:
+        """
+        :param observations: The preprocessed observations (the previous action one-hot).
+        :return: ``[obs_features | action_features]``, ``[batch, features_dim]``.
+        """
         source = self._obs_source
         # Keys are only read from a Dict observation space (the previous action's, or a Dict env's).
         keyed = cast(dict[str, th.Tensor], observations)
