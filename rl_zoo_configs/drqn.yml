@@ -28,6 +28,7 @@ atari:
   max_grad_norm: 10
   sequence_length: 10
   loss: 'mse'
+  value_rescaling: False  # the paper learns Q itself (the class default rescales)
   policy_kwargs: "dict(optimizer_class=th.optim.Adadelta, optimizer_kwargs=dict(rho=0.95))"
 
 # CartPole without the velocity entries (the Zoo's CartPoleNoVel-v1): needs memory to balance.

@@ -31,6 +31,18 @@ def test_yaml_conventions():
         assert "sb3_adrqn.wrappers.FlickerObservation" in wrappers
         assert ("sb3_adrqn.wrappers.PrevActionWrapper" in wrappers) == (algo != "drqn")
         assert atari["buffer_size"] == 400_000 and atari["target_update_interval"] == 10_000
+        # The atari block is the paper's settings: each one paper_hyperparameters sets is in the block with the same
+        # value (exploration as a fraction of the block's own 1e7 steps), or the block leaves it to a class default
+        # that already equals it.
+        import inspect
+
+        from sb3_adrqn import ADRQN, paper_hyperparameters
+
+        paper = paper_hyperparameters(int(atari["n_timesteps"]))
+        paper.pop("policy_kwargs")
+        defaults = {k: p.default for k, p in inspect.signature(ADRQN.__init__).parameters.items()}
+        for key, value in paper.items():
+            assert atari.get(key, defaults[key]) == value, f"{algo}.yml atari: {key}"
 
 
 def _train(tmp_path, algo, env_id, *extra):
