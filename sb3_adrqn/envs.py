@@ -2,6 +2,7 @@
 flickering-Atari pipeline of the paper (SB3's Atari preprocessing, one frame, flicker, previous action); and
 :class:`TMaze`, a long-memory cue-recall task (``TMaze-v0``)."""
 
+import functools
 from collections.abc import Callable
 from typing import Any
 
@@ -136,7 +137,18 @@ def make_flicker_atari_env(
         )
         return pomdp(env)
 
-    return make_vec_env(env_id, n_envs=n_envs, seed=seed, env_kwargs=make_kwargs, wrapper_class=wrap, **vec_env_kwargs)
+    # A function rather than the id: SubprocVecEnv's workers (forkserver/spawn) start without the ALE registered.
+    game = functools.partial(make_atari_game, env_id)
+    return make_vec_env(game, n_envs=n_envs, seed=seed, env_kwargs=make_kwargs, wrapper_class=wrap, **vec_env_kwargs)
+
+
+def make_atari_game(env_id: str, **kwargs: Any) -> gym.Env:
+    """
+    ``gym.make(env_id, **kwargs)`` with the ALE registered first (in whichever process it runs) and SB3's
+    ``make_vec_env`` default ``render_mode="rgb_array"``.
+    """
+    register_atari()
+    return gym.make(env_id, **{"render_mode": "rgb_array", **kwargs})
 
 
 class TMaze(gym.Env):

@@ -64,3 +64,25 @@ def test_minatar_pipeline(tmp_path):
     model.save(path)
     res = evaluate(str(path), env="MinAtar/Breakout-v1", episodes=2, seed=1)
     assert len(res["episode_rewards"]) == 2
+
+
+def test_flicker_atari_in_subprocess_workers():
+    """SubprocVecEnv's spawned workers register the ALE themselves (they do not inherit the parent's registry)."""
+    from stable_baselines3.common.vec_env import SubprocVecEnv
+
+    env = make_flicker_atari_env(
+        "PongNoFrameskip-v4",
+        n_envs=2,
+        flicker_prob=0.0,
+        seed=0,
+        vec_env_cls=SubprocVecEnv,
+        vec_env_kwargs=dict(start_method="spawn"),
+    )
+    try:
+        obs = env.reset()
+        assert obs["obs"].shape == (2, 84, 84, 1) and obs["obs"].any()
+        assert env.get_attr("spec")[0].id == "PongNoFrameskip-v4"
+        same = make_flicker_atari_env("PongNoFrameskip-v4", n_envs=2, flicker_prob=0.0, seed=0)
+        np.testing.assert_array_equal(same.reset()["obs"], obs["obs"])  # the same seeded games as in-process envs
+    finally:
+        env.close()
