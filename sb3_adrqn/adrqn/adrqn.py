@@ -482,8 +482,7 @@ class ADRQN(DQN):
             self.replay_buffer.truncate_last_trajectory()
         shape = (self.policy.n_lstm_layers, self.env.num_envs, self.policy.lstm_state_shape[1])
         if envs_reset or self._last_lstm_states is None or self._last_lstm_states[0].shape != shape:
-            zeros = np.zeros(shape, dtype=np.float32)
-            self._last_lstm_states = (zeros, zeros.copy())
+            self._last_lstm_states = self.policy.initial_state(self.env.num_envs)
         return result
 
     def save(self, path: Any, exclude: Iterable[str] | None = None, include: Iterable[str] | None = None) -> None:

@@ -6,7 +6,7 @@ import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.policies import BaseModel, BasePolicy
-from stable_baselines3.common.preprocessing import is_image_space
+from stable_baselines3.common.preprocessing import is_image_space, preprocess_obs
 from stable_baselines3.common.torch_layers import (
     BaseFeaturesExtractor,
     CombinedExtractor,
@@ -21,6 +21,10 @@ from sb3_adrqn.common.torch_layers import ActionObservationExtractor, PaperCNN, 
 from sb3_adrqn.common.type_aliases import RNNStates, TorchRNNStates
 
 ActionInput = Literal["coupled", "decoupled", "none"]
+#: Inside the network, the recurrent streams stay apart: one ``(h, c)`` per LSTM (one, or DDRQN's two), and the
+#: input features of each.
+StreamStates = tuple[TorchRNNStates, ...]
+StreamFeatures = tuple[th.Tensor, ...]
 ACTION_INPUTS: tuple[str, ...] = ("coupled", "decoupled", "none")
 
 #: Network sizes that ``lstm_hidden_size=None`` / ``action_embedding_dim=None`` resolve to: the paper's 512/512 for
@@ -57,7 +61,9 @@ class RecurrentQNetwork(BaseModel):
 
     * ``action_input="coupled"`` (ADRQN): ``[conv(o_t) | embed(a_{t-1})]`` goes through one LSTM.
     * ``action_input="decoupled"`` (DDRQN): ``conv(o_t)`` and ``embed(a_{t-1})`` go through two LSTMs whose outputs are
-      concatenated before the head. The state is the two LSTM states concatenated along the hidden dimension.
+      concatenated before the head. The two streams stay apart inside the network (features, states, burn-in); the
+      state it takes and returns (acting, stored states) is the two LSTM states side by side along the hidden
+      dimension, ``(n_layers, n_envs, lstm_hidden_size + action_lstm_hidden_size)``.
     * ``action_input="none"`` (DRQN): only ``conv(o_t)`` goes through the LSTM.
 
     :param observation_space: Observation space.
@@ -128,29 +134,68 @@ class RecurrentQNetwork(BaseModel):
         return self.n_lstm_layers, self.state_size
 
     def initial_state(self, n_envs: int) -> TorchRNNStates:
-        """Zero hidden and cell states, each ``(n_layers, n_envs, state_size)``."""
+        """
+        The zero state, hidden and cell, each ``(n_layers, n_envs, state_size)``: the paper's start of every window
+        and of every episode. The one place where a zero state is made (acting's, the policy's and burn-in's).
+        """
         zeros = th.zeros(self.n_lstm_layers, n_envs, self.state_size, device=self.device)
         return zeros, zeros.clone()
 
-    def _recurrent(
-        self, features: th.Tensor, state: TorchRNNStates | None, lengths: th.Tensor | None = None
-    ) -> tuple[th.Tensor | None, TorchRNNStates]:
+    def _lstms(self) -> tuple[nn.LSTM, ...]:
+        """The recurrent streams: one LSTM, or the observation and the action LSTMs of the decoupled variant."""
+        return (self.lstm,) if self.action_lstm is None else (self.lstm, self.action_lstm)
+
+    def _split_state(self, state: TorchRNNStates | None) -> StreamStates | None:
         """
-        Run the LSTM(s) over ``features`` ``[B, T, F]`` from ``state`` (zeros when ``None``). With ``lengths`` (CPU,
-        ``[B]``, each >= 1) only the first ``lengths[b]`` steps of window ``b`` count: the final state is the one after
-        its last counted step, and no output sequence is returned.
+        The state of each stream, from the public state (the streams' states side by side along the last dimension,
+        as ``predict`` returns them and the buffer stores them); ``None`` stays ``None`` (the zero state).
+        """
+        if state is None or self.action_lstm is None:
+            return None if state is None else (state,)
+        h = self.lstm_hidden_size
+        return (
+            (state[0][..., :h].contiguous(), state[1][..., :h].contiguous()),
+            (state[0][..., h:].contiguous(), state[1][..., h:].contiguous()),
+        )
+
+    @staticmethod
+    def _join_state(states: StreamStates) -> TorchRNNStates:
+        """The public state of the streams' states (the inverse of :meth:`_split_state`)."""
+        if len(states) == 1:
+            return states[0]
+        return th.cat([h for h, _ in states], dim=-1), th.cat([c for _, c in states], dim=-1)
+
+    def _recurrent(
+        self, features: StreamFeatures, states: StreamStates | None, lengths: th.Tensor | None = None
+    ) -> tuple[th.Tensor | None, StreamStates]:
+        """
+        Run each stream's LSTM over its features ``[B, T, F_i]`` from its state (zeros when ``states`` is ``None``).
+        With ``lengths`` (CPU, ``[B]``, each >= 1) only the first ``lengths[b]`` steps of window ``b`` count: the final
+        states are those after its last counted step, and no output sequence is returned.
+
+        :return: The streams' outputs side by side ``[B, T, state_size]`` (the Q head's input), and their final states.
+        """
+        outputs, finals = [], []
+        for i, (lstm, inputs) in enumerate(zip(self._lstms(), features, strict=True)):
+            output, final = _run_lstm(lstm, inputs, None if states is None else states[i], lengths)
+            outputs.append(output)
+            finals.append(final)
+        if any(output is None for output in outputs):
+            return None, tuple(finals)
+        latent = outputs[0] if len(outputs) == 1 else th.cat(cast(list[th.Tensor], outputs), dim=-1)
+        return latent, tuple(finals)
+
+    def _stream_features(self, obs: PyTorchObs) -> StreamFeatures:
+        """
+        The inputs of the streams for a batch of observations ``[N, ...]``: ``[obs | action]`` features for the one
+        LSTM of ADRQN (observation features only for DRQN), the two parts apart for DDRQN's two LSTMs.
         """
         if self.action_lstm is None:
-            return _run_lstm(self.lstm, features, state, lengths)
-        obs_dim, h = self.features_extractor.obs_features_dim, self.lstm_hidden_size
-        obs_state = act_state = None
-        if state is not None:
-            obs_state = (state[0][..., :h].contiguous(), state[1][..., :h].contiguous())
-            act_state = (state[0][..., h:].contiguous(), state[1][..., h:].contiguous())
-        obs_out, (obs_h, obs_c) = _run_lstm(self.lstm, features[..., :obs_dim], obs_state, lengths)
-        act_out, (act_h, act_c) = _run_lstm(self.action_lstm, features[..., obs_dim:], act_state, lengths)
-        out = None if obs_out is None or act_out is None else th.cat([obs_out, act_out], dim=-1)
-        return out, (th.cat([obs_h, act_h], dim=-1), th.cat([obs_c, act_c], dim=-1))
+            return (self.extract_features(obs, self.features_extractor),)
+        preprocessed = preprocess_obs(obs, self.observation_space, normalize_images=self.normalize_images)
+        obs_features, action_features = self.features_extractor.streams(preprocessed)
+        assert action_features is not None  # the decoupled variant embeds the previous action (checked at construction)
+        return obs_features, action_features
 
     def forward(
         self, obs: PyTorchObs, lstm_states: TorchRNNStates, episode_starts: th.Tensor
@@ -163,12 +208,12 @@ class RecurrentQNetwork(BaseModel):
         :param episode_starts: ``[n_envs]``, 1 where the observation is the first of an episode.
         :return: Q-values ``[n_envs, n_actions]`` and the new state.
         """
-        features = self.extract_features(obs, self.features_extractor)
         keep = (1.0 - episode_starts.float()).view(1, -1, 1)
         state = (lstm_states[0] * keep, lstm_states[1] * keep)
-        latent, new_state = self._recurrent(features.unsqueeze(1), state)
+        features = tuple(part.unsqueeze(1) for part in self._stream_features(obs))
+        latent, new_states = self._recurrent(features, self._split_state(state))
         assert latent is not None
-        return self.q_net(latent.squeeze(1)), new_state
+        return self.q_net(latent.squeeze(1)), self._join_state(new_states)
 
     def q_values_sequence(
         self,
@@ -178,7 +223,7 @@ class RecurrentQNetwork(BaseModel):
         burn_in_lengths: th.Tensor | None = None,
     ) -> th.Tensor:
         """
-        Q-values for whole sequences (training), one ``nn.LSTM`` call over all steps.
+        Q-values for whole sequences (training), one ``nn.LSTM`` call per stream over all steps.
 
         :param obs: Observations ``[B, T, ...]`` (a dict of such tensors for Dict spaces).
         :param lstm_states: Initial state, zeros when ``None`` (the paper's random updates). With front-padded burn-in,
@@ -189,39 +234,45 @@ class RecurrentQNetwork(BaseModel):
             window whose episode starts at its first trained step starts there). ``None``: all are real.
         :return: Q-values ``[B, T - burn_in, n_actions]``.
         """
+        states = self._split_state(lstm_states)
         if burn_in > 0:
             with th.no_grad():
-                lstm_states = self._burn_in(slice_time(obs, 0, burn_in), lstm_states, burn_in_lengths)
+                states = self._burn_in(slice_time(obs, 0, burn_in), states, burn_in_lengths)
             obs = slice_time(obs, burn_in, None)
-        latent, _ = self._recurrent(self._sequence_features(obs), lstm_states)
+        latent, _ = self._recurrent(self._sequence_features(obs), states)
         assert latent is not None
         return self.q_net(latent)
 
-    def _burn_in(self, obs: PyTorchObs, lstm_states: TorchRNNStates | None, lengths: th.Tensor | None) -> TorchRNNStates:
-        """The state after the real burn-in steps of each window (the last ``lengths[b]`` of ``obs[b]``)."""
+    def _burn_in(self, obs: PyTorchObs, states: StreamStates | None, lengths: th.Tensor | None) -> StreamStates:
+        """The streams' states after the real burn-in steps of each window (the last ``lengths[b]`` of ``obs[b]``)."""
         features = self._sequence_features(obs)
-        batch, steps = features.shape[:2]
+        batch, steps = features[0].shape[:2]
         if lengths is None or bool((lengths == steps).all()):
-            return self._recurrent(features, lstm_states)[1]
-        if lstm_states is None:
-            lstm_states = self.initial_state(batch)
+            return self._recurrent(features, states)[1]
+        if states is None:
+            states = self._split_state(self.initial_state(batch))
+            assert states is not None
         # Packed sequences want the real steps first: rotate each window left by its padding.
-        padding = (steps - lengths).to(features.device)
-        order = (th.arange(steps, device=features.device)[None, :] + padding[:, None]) % steps
-        features = features.gather(1, order[..., None].expand(-1, -1, features.shape[-1]))
-        _, state = self._recurrent(features, lstm_states, lengths.clamp(min=1))
-        started = (lengths > 0).to(features.device).view(1, -1, 1)  # no real burn-in step: keep the given state
-        return th.where(started, state[0], lstm_states[0]), th.where(started, state[1], lstm_states[1])
+        device = features[0].device
+        padding = (steps - lengths).to(device)
+        order = (th.arange(steps, device=device)[None, :] + padding[:, None]) % steps
+        features = tuple(part.gather(1, order[..., None].expand(-1, -1, part.shape[-1])) for part in features)
+        _, finals = self._recurrent(features, states, lengths.clamp(min=1))
+        started = (lengths > 0).to(device).view(1, -1, 1)  # no real burn-in step: keep the given state
+        return tuple(
+            (th.where(started, new[0], old[0]), th.where(started, new[1], old[1]))
+            for new, old in zip(finals, states, strict=True)
+        )
 
-    def _sequence_features(self, obs: PyTorchObs) -> th.Tensor:
-        """Features ``[B, T, F]`` of ``[B, T, ...]`` observations, with one extractor pass over all ``B × T``."""
+    def _sequence_features(self, obs: PyTorchObs) -> StreamFeatures:
+        """The streams' features ``[B, T, F_i]`` of ``[B, T, ...]`` observations, one extractor pass over ``B × T``."""
         first = obs[next(iter(obs))] if isinstance(obs, dict) else obs
         batch, steps = first.shape[:2]
         if isinstance(obs, dict):
             flat: PyTorchObs = {k: v.reshape(batch * steps, *v.shape[2:]) for k, v in obs.items()}
         else:
             flat = obs.reshape(batch * steps, *obs.shape[2:])
-        return self.extract_features(flat, self.features_extractor).reshape(batch, steps, -1)
+        return tuple(part.reshape(batch, steps, -1) for part in self._stream_features(flat))
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
@@ -466,6 +517,14 @@ class RecurrentDQNPolicy(BasePolicy):
         """``(n_layers, state_size)`` of one env's hidden (and cell) state."""
         return self.q_net.lstm_state_shape
 
+    def initial_state(self, n_envs: int) -> RNNStates:
+        """
+        The zero state of ``n_envs`` envs as ``predict`` takes and returns states: ``(h, c)``, each a float32 array
+        ``(n_layers, n_envs, state_size)`` (:meth:`RecurrentQNetwork.initial_state` on the host).
+        """
+        h, c = self.q_net.initial_state(n_envs)
+        return h.cpu().numpy(), c.cpu().numpy()
+
     def forward(
         self, obs: PyTorchObs, lstm_states: TorchRNNStates, episode_starts: th.Tensor, deterministic: bool = True
     ) -> tuple[th.Tensor, TorchRNNStates]:
@@ -504,8 +563,7 @@ class RecurrentDQNPolicy(BasePolicy):
         first = obs_tensor[next(iter(obs_tensor))] if isinstance(obs_tensor, dict) else obs_tensor
         n_envs = first.shape[0]
         if state is None:
-            zeros = np.zeros((self.n_lstm_layers, n_envs, self.lstm_state_shape[1]), dtype=np.float32)
-            state = (zeros, zeros)
+            state = self.initial_state(n_envs)
         expected = (self.n_lstm_layers, n_envs, self.lstm_state_shape[1])
         if tuple(np.shape(state[0])) != expected or tuple(np.shape(state[1])) != expected:
             raise ValueError(

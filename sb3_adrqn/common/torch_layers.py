@@ -165,8 +165,8 @@ class ActionObservationExtractor(BaseFeaturesExtractor):
     given a Dict with one key gets that key's space. Another extractor class gets the observation part as it is, or
     the Dict view when it fails on a single space with an ``AttributeError`` (it reads ``observation_space.spaces``).
 
-    The output is ``[obs_features | action_features]``; ``obs_features_dim`` and ``action_features_dim`` give the
-    split, which the decoupled (DDRQN) variant uses to route the two parts to separate LSTMs.
+    The output is ``[obs_features | action_features]`` (``obs_features_dim`` and ``action_features_dim`` give the
+    split); :meth:`streams` gives the two parts apart, for the separate LSTMs of the decoupled (DDRQN) variant.
 
     :param observation_space: The policy's observation space (see :func:`split_observation_space`).
     :param obs_extractor_class: Extractor for the observation part (``PaperCNN``, ``FlattenExtractor``,
@@ -269,6 +269,17 @@ class ActionObservationExtractor(BaseFeaturesExtractor):
                 raise exc from None
 
     def forward(self, observations: th.Tensor | dict[str, th.Tensor]) -> th.Tensor:
+        obs_features, action_features = self.streams(observations)
+        return obs_features if action_features is None else th.cat([obs_features, action_features], dim=1)
+
+    def streams(self, observations: th.Tensor | dict[str, th.Tensor]) -> tuple[th.Tensor, th.Tensor | None]:
+        """
+        The two parts of :meth:`forward`'s output, apart: the observation features ``[N, obs_features_dim]`` and the
+        previous-action features ``[N, action_features_dim]`` (``None`` without the action input). The decoupled
+        (DDRQN) network feeds them to its two LSTMs.
+
+        :param observations: Preprocessed observations (SB3's ``preprocess_obs``), as :meth:`forward` takes them.
+        """
         source = self._obs_source
         # Keys are only read from a Dict observation space (the previous action's, or a Dict env's).
         keyed = cast(dict[str, th.Tensor], observations)
@@ -283,11 +294,10 @@ class ActionObservationExtractor(BaseFeaturesExtractor):
             obs = {self._obs_wrap: cast(th.Tensor, obs)}  # only a single (non-Dict) observation is wrapped
         obs_features = self.obs_extractor(obs)
         if self.action_embedding is None:
-            return obs_features
+            return obs_features, None
         prev_action = keyed[PREV_ACTION_KEY]  # one-hot from SB3's preprocess_obs
         action_input = prev_action.reshape(prev_action.shape[0], -1)
         if self._has_prev_reward:
             prev_reward = keyed[PREV_REWARD_KEY]
             action_input = th.cat([action_input, prev_reward.reshape(prev_reward.shape[0], -1).float()], dim=1)
-        action_features = self.action_embedding(action_input)
-        return th.cat([obs_features, action_features], dim=1)
+        return obs_features, self.action_embedding(action_input)
