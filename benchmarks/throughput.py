@@ -100,13 +100,12 @@ def adrqn_update_overhead(env, seq_len, batch, repeats, rng, **model_kwargs):
     fill_recurrent(model.replay_buffer, 2_000, rng)
     data = model.replay_buffer.sample(batch)
     q_net, q_target, opt = model.q_net, model.q_net_target, model.policy.optimizer
-    current_obs = {k: v[:, :seq_len] for k, v in data.observations.items()}
 
-    def bare():  # the same network work on tensors already in memory
+    def bare():  # the same network work on a batch already in memory
         with th.no_grad():
-            next_q = q_target.q_values_sequence(data.observations)[:, 1:].max(dim=2).values
+            next_q = q_target.q_values_batch(data)[:, 1:].max(dim=2).values
             target = data.rewards + (1 - data.dones) * 0.99 * next_q
-        q = q_net.q_values_sequence(current_obs).gather(2, data.actions.unsqueeze(-1)).squeeze(-1)
+        q = q_net.q_values_batch(data, include_next=False).gather(2, data.actions.unsqueeze(-1)).squeeze(-1)
         loss = (F.smooth_l1_loss(q, target, reduction="none") * data.mask).sum() / data.mask.sum()
         opt.zero_grad()
         loss.backward()

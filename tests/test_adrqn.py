@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import torch as th
 from envs import CueMemoryEnv, TinyImageEnv
+from old_layout import to_version_1_layout
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.logger import configure
@@ -267,7 +268,8 @@ def test_dueling_head():
 def test_burn_in_training():
     env = make_flicker_env("CartPole-v1", seed=0)
     model = ADRQN("MlpLstmPolicy", env, policy_kwargs=SMALL, sequence_length=6, burn_in=4, **FAST)
-    assert model.replay_buffer.sequence_length == 10  # windows of burn_in + sequence_length
+    assert model.replay_buffer.sequence_length == 6  # one meaning: the trained steps
+    assert model.replay_buffer.window_length == 10  # windows of burn_in + sequence_length
     model.learn(200)
     assert model._n_updates > 0
     model.train(gradient_steps=1, batch_size=8)  # the logger's values are dumped at episode ends: one more update
@@ -276,7 +278,8 @@ def test_burn_in_training():
         ADRQN("MlpLstmPolicy", env, burn_in=-1)
     assert model.replay_buffer.burn_in == 4
     data = model.replay_buffer.sample(64)
-    assert (data.mask[:, 4] == 1).all()  # every window trains at least its first step
+    assert data.burn_in_observations["obs"].shape == (64, 4, 4) and data.observations["obs"].shape == (64, 7, 4)
+    assert (data.mask[:, 0] == 1).all()  # every window trains at least its first step
     assert (data.burn_in_lengths < 4).any()  # episode starts are trained starts too (front-padded burn-in)
 
 
@@ -288,11 +291,13 @@ def test_burn_in_buffer_checks_and_upgrade(tmp_path):
     other = ADRQN("MlpLstmPolicy", env, policy_kwargs=SMALL, sequence_length=6, burn_in=2, **FAST)
     with pytest.raises(ValueError, match="burn_in is 3 in the file but 2"):  # same window length, other burn-in
         other.load_replay_buffer(tmp_path / "buffer.pkl")
-    del model.replay_buffer.burn_in  # a buffer pickled before buffers knew their burn-in
+    to_version_1_layout(model.replay_buffer, burn_in=False)  # a buffer pickled before buffers knew their burn-in
     save_to_pkl(tmp_path / "old.pkl", model.replay_buffer)  # the format of earlier versions
     with pytest.warns(UserWarning, match="pickled replay buffer"):
         model.load_replay_buffer(tmp_path / "old.pkl")
     assert model.replay_buffer.burn_in == 3
+    assert model.replay_buffer.sequence_length == 5 and not model.replay_buffer.stored_state
+    assert "store_lstm_states" not in vars(model.replay_buffer)
     with pytest.raises(ValueError, match="burn_in"):
         ADRQN("MlpLstmPolicy", env, burn_in=2, replay_buffer_kwargs=dict(burn_in=1))
 
@@ -367,7 +372,7 @@ def test_stored_state_is_the_acting_state():
             np.testing.assert_allclose(buffer.cell_states[t + 1, env_idx][:, None], expected_next[1], atol=1e-6)
     np.random.seed(0)
     data = buffer.sample(16)
-    assert data.lstm_states[0].shape == (1, 16, 16)
+    assert data.start_states[0].shape == (1, 16, 16)
 
 
 def test_stored_state_training_with_burn_in():
@@ -384,9 +389,9 @@ def test_stored_state_training_with_burn_in():
     calls = []
     original = model.q_net.q_values_sequence
 
-    def spy(obs, lstm_states=None, burn_in=0, burn_in_lengths=None):
-        calls.append((lstm_states is not None, burn_in))
-        return original(obs, lstm_states, burn_in, burn_in_lengths)
+    def spy(obs, lstm_states=None, burn_in_observations=None, burn_in_lengths=None):
+        calls.append((lstm_states is not None, 0 if burn_in_observations is None else burn_in_observations["obs"].shape[1]))
+        return original(obs, lstm_states, burn_in_observations, burn_in_lengths)
 
     model.q_net.q_values_sequence = spy
     model.learn(200)
@@ -397,21 +402,22 @@ def test_stored_state_training_with_burn_in():
     np.random.seed(1)
     data = model.replay_buffer.sample(16)
     q_net = model.q_net
+    window = {k: th.cat([data.burn_in_observations[k], v], dim=1) for k, v in data.observations.items()}
     with th.no_grad():
-        batched = q_net.q_values_sequence(data.observations, data.lstm_states, 2, data.burn_in_lengths)
+        batched = q_net.q_values_batch(data)
         for b in range(16):
-            state = (data.lstm_states[0][:, b : b + 1], data.lstm_states[1][:, b : b + 1])
+            state = (data.start_states[0][:, b : b + 1], data.start_states[1][:, b : b + 1])
             expected = []
             for t in range(2 - int(data.burn_in_lengths[b]), 2 + 5):
-                obs = {k: v[b : b + 1, t] for k, v in data.observations.items()}
+                obs = {k: v[b : b + 1, t] for k, v in window.items()}
                 q, state = q_net(obs, state, th.zeros(1))
                 if t >= 2:
                     expected.append(q[0])
-            real = data.mask[b, 2:].bool()
+            real = data.mask[b].bool()
             th.testing.assert_close(batched[b, :5][real], th.stack(expected)[real], rtol=1e-5, atol=1e-5)
     plain = ADRQN("MlpLstmPolicy", env, policy_kwargs=SMALL, **FAST)
     plain.learn(60)
-    assert plain.replay_buffer.sample(4).lstm_states is None
+    assert plain.replay_buffer.sample(4).start_states is None
 
 
 def test_value_rescaling_is_inverted_and_used_in_the_target():

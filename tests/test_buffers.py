@@ -73,29 +73,25 @@ def check_burn_in(samples, burn_in, seq_len, heads, buffer):
     of the same episode and env, consecutive up to the step before the start, after front padding of zeros. There are
     min(burn_in, steps of the episode before the start) of them, fewer only where older steps were overwritten."""
     obs = samples.observations.numpy()
-    mask = samples.mask.numpy().astype(bool)
+    burn = samples.burn_in_observations.numpy()
+    assert burn.shape == (obs.shape[0], burn_in, 4)
     lengths = samples.burn_in_lengths.numpy()
     assert samples.burn_in_lengths.device.type == "cpu" and samples.burn_in_lengths.dtype == th.int64
-    trained = samples._replace(
-        observations=samples.observations[:, burn_in:],
-        actions=samples.actions[:, burn_in:],
-        rewards=samples.rewards[:, burn_in:],
-        dones=samples.dones[:, burn_in:],
-        mask=samples.mask[:, burn_in:],
-    )
-    check_windows(trained, seq_len, heads)
+    check_windows(samples, seq_len, heads)
     # What the buffer still holds, without the write head (its slot is the next observation of the newest step).
-    kept = np.delete(buffer.observations, buffer.pos, axis=0) if buffer.full else buffer.observations[: buffer.pos]
+    if buffer.full:
+        kept, kept_dones = np.delete(buffer.observations, buffer.pos, axis=0), np.delete(buffer.dones, buffer.pos, axis=0)
+    else:
+        kept, kept_dones = buffer.observations[: buffer.pos], buffer.dones[: buffer.pos]
     stored = {tuple(o) for o in kept.reshape(-1, 4)[:, :3].tolist()}
+    done_of = dict(zip(map(tuple, kept.reshape(-1, 4)[:, :3].tolist()), kept_dones.reshape(-1).tolist(), strict=True))
     for b in range(obs.shape[0]):
         n = int(lengths[b])
-        np.testing.assert_array_equal(mask[b, :burn_in], [False] * (burn_in - n) + [True] * n)
-        env, ep, start = obs[b, burn_in, :3]
+        env, ep, start = obs[b, 0, :3]
         for j in range(1, n + 1):
-            np.testing.assert_array_equal(obs[b, burn_in - j], [env, ep, start - j, 0])
-            assert samples.rewards[b, burn_in - j] == 100 * ep + start - j
-        assert not obs[b, : burn_in - n].any() and not samples.rewards[b, : burn_in - n].any()
-        assert not samples.dones[b, :burn_in].any()  # no episode ends inside the burn-in
+            np.testing.assert_array_equal(burn[b, burn_in - j], [env, ep, start - j, 0])
+            assert done_of[(env, ep, start - j)] == 0  # no episode ends inside the burn-in
+        assert not burn[b, : burn_in - n].any()  # front padding is zeros
         if n < min(burn_in, start):
             assert (env, ep, start - n - 1) not in stored  # cut only where the older step is gone
 
@@ -121,39 +117,41 @@ def test_windows_never_mix_episodes_or_envs(n_envs, per_env, steps, seq_len, bur
         spaces.Discrete(N_ACTIONS),
         "cpu",
         n_envs,
-        sequence_length=burn_in + seq_len,
+        sequence_length=seq_len,
         burn_in=burn_in,
     )
+    assert buffer.window_length == burn_in + seq_len
     heads = fill(buffer, n_envs, steps, rng)
     samples = buffer.sample(64)
-    window = burn_in + seq_len
-    assert samples.observations.shape == (64, window + 1, 4)
-    assert samples.mask.shape == samples.actions.shape == samples.rewards.shape == samples.dones.shape == (64, window)
+    # The batch's parts: the trained steps and their next observation; the burn-in apart (check_burn_in).
+    assert samples.observations.shape == (64, seq_len + 1, 4)
+    assert samples.mask.shape == samples.actions.shape == samples.rewards.shape == samples.dones.shape == (64, seq_len)
+    assert samples.start_states is None and samples.indices is None and th.equal(samples.weights, th.ones(64))
     if burn_in:
         check_burn_in(samples, burn_in, seq_len, heads, buffer)
     else:
-        assert samples.burn_in_lengths is None
+        assert samples.burn_in_lengths is None and samples.burn_in_observations is None
         check_windows(samples, seq_len, heads)
 
 
 def test_burn_in_trains_the_first_steps_of_every_episode():
     rng = np.random.default_rng(7)
     np.random.seed(7)
-    buffer = RecurrentSequenceReplayBuffer(300, OBS_SPACE, spaces.Discrete(N_ACTIONS), "cpu", 1, sequence_length=7, burn_in=4)
+    buffer = RecurrentSequenceReplayBuffer(300, OBS_SPACE, spaces.Discrete(N_ACTIONS), "cpu", 1, sequence_length=3, burn_in=4)
     heads = fill(buffer, 1, 250, rng, max_len=10)
     samples = buffer.sample(3000)
     check_burn_in(samples, 4, 3, heads, buffer)
-    first_trained = samples.observations.numpy()[:, 4, 2]
+    first_trained = samples.observations.numpy()[:, 0, 2]
     lengths = samples.burn_in_lengths.numpy()
     assert set(first_trained.astype(int).tolist()) >= set(range(10))  # episode steps 0.. are all trained starts
     np.testing.assert_array_equal(lengths, np.minimum(first_trained, 4))  # nothing overwritten yet
-    assert (samples.mask.numpy()[:, 4] == 1).all()  # every window has a trained step
+    assert (samples.mask.numpy()[:, 0] == 1).all()  # every window has a trained step
 
 
 def test_burn_in_stored_state_is_taken_at_the_first_real_step():
     rng = np.random.default_rng(8)
     buffer = RecurrentSequenceReplayBuffer(
-        60, OBS_SPACE, spaces.Discrete(N_ACTIONS), "cpu", 1, sequence_length=5, burn_in=3, store_lstm_states=True
+        60, OBS_SPACE, spaces.Discrete(N_ACTIONS), "cpu", 1, sequence_length=2, burn_in=3, stored_state=True
     )
     original_add = buffer.add
 
@@ -164,11 +162,11 @@ def test_burn_in_stored_state_is_taken_at_the_first_real_step():
     buffer.add = add
     fill(buffer, 1, 45, rng, max_len=9)
     samples = buffer.sample(200)
-    obs = samples.observations.numpy()
+    window = np.concatenate([samples.burn_in_observations.numpy(), samples.observations.numpy()], axis=1)
     first = 3 - samples.burn_in_lengths.numpy()
     rows = np.arange(len(first))
-    np.testing.assert_array_equal(samples.lstm_states[0].numpy()[0, :, 0], obs[rows, first, 1])
-    np.testing.assert_array_equal(samples.lstm_states[1].numpy()[0, :, 0], obs[rows, first, 2])
+    np.testing.assert_array_equal(samples.start_states[0].numpy()[0, :, 0], window[rows, first, 1])
+    np.testing.assert_array_equal(samples.start_states[1].numpy()[0, :, 0], window[rows, first, 2])
 
 
 def test_terminal_vs_timeout_and_terminal_observation():
@@ -271,9 +269,10 @@ def test_errors():
         RecurrentSequenceReplayBuffer(40, OBS_SPACE, box, "cpu", 4, sequence_length=10)
     with pytest.raises(ValueError, match="Discrete"):
         RecurrentSequenceReplayBuffer(100, OBS_SPACE, spaces.Box(-1, 1, (2,)), "cpu", 1)
-    for burn_in in (-1, 10):
+    for burn_in in (-1, 90):  # negative; too long for the buffer with the 10 trained steps and the next observation
         with pytest.raises(ValueError, match="burn_in"):
             RecurrentSequenceReplayBuffer(100, OBS_SPACE, box, "cpu", 1, sequence_length=10, burn_in=burn_in)
+    RecurrentSequenceReplayBuffer(100, OBS_SPACE, box, "cpu", 1, sequence_length=10, burn_in=89)  # 100 slots: it fits
     buffer = RecurrentSequenceReplayBuffer(100, OBS_SPACE, box, "cpu", 1)
     with pytest.raises(ValueError, match="empty"):
         buffer.sample(4)

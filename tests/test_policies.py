@@ -12,6 +12,7 @@ from sb3_adrqn.adrqn.policies import (
     MultiInputLstmPolicy,
     _lstm_step,
     _run_lstm,
+    slice_time,
 )
 from sb3_adrqn.common.torch_layers import PaperCNN
 from sb3_adrqn.wrappers import PrevActionWrapper
@@ -186,7 +187,7 @@ def test_burn_in_steps_carry_no_gradient_and_keep_values():
     steps = random_sequence(VEC, n_envs=4, steps=9, rng=None)
     obs = {k: th.as_tensor(np.stack([o[k] for o in steps], axis=1)) for k in VEC.spaces}
     obs["obs"] = obs["obs"].float().requires_grad_(True)
-    q_burn = policy.q_net.q_values_sequence(obs, burn_in=3)
+    q_burn = policy.q_net.q_values_sequence(slice_time(obs, 3, None), burn_in_observations=slice_time(obs, 0, 3))
     assert q_burn.shape == (4, 6, N_ACTIONS)
     with th.no_grad():
         th.testing.assert_close(q_burn, policy.q_net.q_values_sequence(obs)[:, 3:])
@@ -286,18 +287,20 @@ def test_front_padded_burn_in_starts_at_the_first_real_step(action_input):
     obs["obs"] = obs["obs"].float()
     lengths = th.tensor([4, 0, 2, 1])
     start = (th.randn(2, 4, policy.lstm_state_shape[1]), th.randn(2, 4, policy.lstm_state_shape[1]))
+    burn, trained = slice_time(obs, 0, 4), slice_time(obs, 4, None)
     for state in (None, start):
         with th.no_grad():
-            q = policy.q_net.q_values_sequence(obs, state, burn_in=4, burn_in_lengths=lengths)
+            q = policy.q_net.q_values_sequence(trained, state, burn, burn_in_lengths=lengths)
             assert q.shape == (4, 5, N_ACTIONS)
             for b, n in enumerate(lengths.tolist()):
                 row = {k: v[b : b + 1, 4 - n :] for k, v in obs.items()}
                 row_state = None if state is None else (state[0][:, b : b + 1], state[1][:, b : b + 1])
-                th.testing.assert_close(q[b : b + 1], policy.q_net.q_values_sequence(row, row_state, burn_in=n))
+                expected = policy.q_net.q_values_sequence(slice_time(row, n, None), row_state, slice_time(row, 0, n))
+                th.testing.assert_close(q[b : b + 1], expected)
             # All real: the same as without lengths.
             th.testing.assert_close(
-                policy.q_net.q_values_sequence(obs, state, burn_in=4, burn_in_lengths=th.full((4,), 4)),
-                policy.q_net.q_values_sequence(obs, state, burn_in=4),
+                policy.q_net.q_values_sequence(trained, state, burn, burn_in_lengths=th.full((4,), 4)),
+                policy.q_net.q_values_sequence(trained, state, burn),
             )
 
 

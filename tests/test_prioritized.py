@@ -2,6 +2,7 @@ import numpy as np
 import pytest
 import torch as th
 from gymnasium import spaces
+from old_layout import to_version_1_layout
 from stable_baselines3.common.save_util import save_to_pkl
 from test_buffers import N_ACTIONS, OBS_SPACE, check_windows, fill
 
@@ -164,12 +165,12 @@ def test_old_prioritized_burn_in_buffer_gets_fresh_priorities(tmp_path, wrapped)
     assert buffer.full == wrapped
     capacity = buffer.priorities.capacity
     buffer.priorities.update(np.arange(capacity), np.random.default_rng(0).random(capacity))
-    del buffer.burn_in
+    to_version_1_layout(buffer, burn_in=False)
     save_to_pkl(tmp_path / "old.pkl", model.replay_buffer)  # the format of earlier versions
     with pytest.warns(UserWarning, match="pickled replay buffer"):
         model.load_replay_buffer(tmp_path / "old.pkl")
     loaded = model.replay_buffer
-    assert loaded.burn_in == 3
+    assert loaded.burn_in == 3 and loaded.sequence_length == 4
     leaves = loaded.priorities[np.arange(loaded.priorities.capacity)]
     stored = np.zeros(loaded.buffer_size, dtype=bool)
     stored[: loaded.pos] = True

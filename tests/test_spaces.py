@@ -296,7 +296,8 @@ def test_valid_arguments_are_normalized(box_env):
     )
     assert (model.sequence_length, model.burn_in, model.buffer_size, model.batch_size) == (5, 2, 1000, 8)
     assert all(type(v) is int for v in (model.sequence_length, model.burn_in, model.buffer_size, model.learning_starts))
-    assert model.gamma == 1.0 and model.tau == 0.0 and model.replay_buffer.sequence_length == 7
+    assert model.gamma == 1.0 and model.tau == 0.0 and model.replay_buffer.window_length == 7
+    assert model.replay_buffer.sequence_length == 5  # the trained steps, as the model's
     assert model.optimize_memory_usage is False  # a no-op: the buffer stores each observation once anyway
     assert not hasattr(model.replay_buffer, "next_observations")
     assert ADRQN("MlpLstmPolicy", box_env, learning_rate=0, **FAST).learning_rate == 0.0  # frozen weights are allowed

@@ -8,7 +8,7 @@ import warnings
 import zipfile
 from collections.abc import Iterable
 from pathlib import Path
-from typing import Any, ClassVar, Literal, TypedDict, TypeVar, cast
+from typing import Any, ClassVar, Literal, TypeVar, cast
 
 import numpy as np
 import torch as th
@@ -31,23 +31,19 @@ from sb3_adrqn.adrqn.policies import (
     MultiInputLstmPolicy,
     RecurrentDQNPolicy,
     RecurrentQNetwork,
-    slice_time,
 )
 from sb3_adrqn.checks import check_fraction, check_integer
 from sb3_adrqn.common import buffer_file
 from sb3_adrqn.common.atomic import atomic_write
-from sb3_adrqn.common.buffers import PrioritizedSequenceReplayBuffer, RecurrentSequenceReplayBuffer
+from sb3_adrqn.common.buffers import (
+    PrioritizedSequenceReplayBuffer,
+    RecurrentSequenceReplayBuffer,
+    upgrade_saved_attributes,
+)
 from sb3_adrqn.common.interrupts import deferred_sigint, handling_sigint
 from sb3_adrqn.common.type_aliases import RNNStates
 
 SelfADRQN = TypeVar("SelfADRQN", bound="ADRQN")
-
-
-class _BurnIn(TypedDict):
-    """The burn-in keywords of :meth:`~sb3_adrqn.adrqn.policies.RecurrentQNetwork.q_values_sequence`."""
-
-    burn_in: int
-    burn_in_lengths: th.Tensor | None
 
 
 LOSSES = ("huber", "mse")
@@ -127,7 +123,8 @@ class ADRQN(DQN):
     :param replay_buffer_kwargs: Keyword arguments to pass to the replay buffer on creation.
     :param optimize_memory_usage: Accepted for SB3 compatibility and a no-op: the replay buffer always stores each
         observation once (the memory of SB3's optimized buffer), so the model keeps ``optimize_memory_usage=False``.
-    :param sequence_length: Length ``L`` of the training windows (10 in the paper)
+    :param sequence_length: Number ``L`` of trained steps per window (10 in the paper); the buffer adds the
+        ``burn_in`` steps before them and the next observation of the last one
     :param target_update_interval: Update the target network every ``target_update_interval`` environment steps
         (500 by default; the paper copies it every 10k steps).
     :param exploration_fraction: Fraction of the entire training period over which the exploration rate is reduced
@@ -326,28 +323,19 @@ class ADRQN(DQN):
             if self.replay_buffer_kwargs.get("alpha", self.priority_alpha) != self.priority_alpha:
                 raise ValueError("replay_buffer_kwargs['alpha'] contradicts priority_alpha")
             self.replay_buffer_kwargs = {**self.replay_buffer_kwargs, "alpha": self.priority_alpha}
-        window = self.burn_in + self.sequence_length  # the buffer samples burn-in and training steps together
-        n_envs = max(int(getattr(self, "n_envs", 1) or 1), 1)
-        if self.buffer_size // n_envs < window + 1:
-            raise ValueError(
-                f"The training window is longer than the buffer can hold per env: burn_in + sequence_length = "
-                f"{self.burn_in} + {self.sequence_length} = {window} steps plus the next observation need "
-                f"{window + 1} slots, but buffer_size // n_envs = {self.buffer_size} // {n_envs} = "
-                f"{self.buffer_size // n_envs}; use buffer_size >= {(window + 1) * n_envs}"
-            )
-        given = self.replay_buffer_kwargs.get("sequence_length", window)
-        if given != window:
-            raise ValueError(f"replay_buffer_kwargs['sequence_length']={given} contradicts burn_in + sequence_length={window}")
-        if self.replay_buffer_kwargs.get("store_lstm_states", self.stored_state) != self.stored_state:
-            raise ValueError("replay_buffer_kwargs['store_lstm_states'] contradicts stored_state")
-        if self.replay_buffer_kwargs.get("burn_in", self.burn_in) != self.burn_in:
-            raise ValueError("replay_buffer_kwargs['burn_in'] contradicts burn_in")
-        self.replay_buffer_kwargs = {
-            **self.replay_buffer_kwargs,
-            "sequence_length": window,
-            "store_lstm_states": self.stored_state,
-            "burn_in": self.burn_in,
-        }
+        # The buffer owns the window (burn-in, trained steps, next observation): it gets the model's settings.
+        kwargs = dict(self.replay_buffer_kwargs)
+        if "store_lstm_states" in kwargs:  # saved by an earlier version, whose buffer's window counted the burn-in
+            upgrade_saved_attributes(kwargs, self.burn_in)
+        for name, value in (
+            ("sequence_length", self.sequence_length),
+            ("stored_state", self.stored_state),
+            ("burn_in", self.burn_in),
+        ):
+            if kwargs.get(name, value) != value:
+                raise ValueError(f"replay_buffer_kwargs[{name!r}]={kwargs[name]!r} contradicts {name}={value!r}")
+            kwargs[name] = value
+        self.replay_buffer_kwargs = kwargs
         # SB3's OffPolicyAlgorithm knows ``n_steps`` too (for its NStepReplayBuffer) and would warn that it is ignored
         # with our buffer: our n-step returns are computed inside the windows, in train().
         n_steps, self.n_steps = self.n_steps, 1
@@ -558,10 +546,11 @@ class ADRQN(DQN):
             file.seek(max(file.seek(0, 2) - 128, 0))
             if buffer_file.is_buffer_file(head, file.read()):
                 meta, archive = buffer_file.read_meta(file, name)
-                self._check_replay_buffer(
-                    name, meta["buffer_class"], meta["observation_space"], meta["action_space"], meta_attributes(meta)
-                )
-                self.replay_buffer = buffer_file.restore_buffer(
+                attributes = meta_attributes(meta)
+                upgrade_saved_attributes(attributes, self.burn_in)  # a file of an earlier version: this one's names
+                described = meta["buffer_class"], meta["observation_space"], meta["action_space"]
+                self._check_replay_buffer(name, *described, attributes)
+                buffer = buffer_file.restore_buffer(
                     self._replay_buffer_classes()[meta["buffer_class"]],
                     meta,
                     archive,
@@ -570,6 +559,8 @@ class ADRQN(DQN):
                     self.device,
                     name,
                 )
+                upgrade_saved_attributes(vars(buffer), self.burn_in)
+                self.replay_buffer = buffer
                 return
             if not head.startswith(b"\x80"):
                 raise ValueError(
@@ -607,8 +598,8 @@ class ADRQN(DQN):
             ("observation_space", buffer_file.describe_space(self.observation_space), observation_space),
             ("action_space", buffer_file.describe_space(self.action_space), action_space),
             ("n_envs", self.n_envs, attributes.get("n_envs")),
-            ("sequence_length", self.burn_in + self.sequence_length, attributes.get("sequence_length")),
-            ("store_lstm_states", self.stored_state, attributes.get("store_lstm_states", False)),
+            ("sequence_length", self.sequence_length, attributes.get("sequence_length")),
+            ("stored_state", self.stored_state, attributes.get("stored_state")),
             ("burn_in", self.burn_in, attributes.get("burn_in")),
             ("prioritized", self.prioritized, prioritized),
         ):
@@ -643,17 +634,18 @@ class ADRQN(DQN):
         if not isinstance(loaded, RecurrentSequenceReplayBuffer):
             problems.append(f"it is a {type(loaded).__name__}, not a RecurrentSequenceReplayBuffer")
         else:
-            if "burn_in" not in vars(loaded):  # saved before buffers knew the burn-in: same data, sampled as now
-                loaded.burn_in = self.burn_in
-                if self.burn_in and isinstance(loaded, PrioritizedSequenceReplayBuffer):
-                    # Its priorities belonged to the old window starts, burn_in steps earlier: start them afresh.
-                    loaded.reset_priorities()
+            had_burn_in = "burn_in" in vars(loaded)
+            upgrade_saved_attributes(vars(loaded), self.burn_in)  # pickled by an earlier version: this one's names
+            if not had_burn_in and self.burn_in and isinstance(loaded, PrioritizedSequenceReplayBuffer):
+                # Saved before buffers knew the burn-in (same data, sampled as now), its priorities belonged to the
+                # old window starts, burn_in steps earlier: start them afresh.
+                loaded.reset_priorities()
             for what, mine, theirs in (
                 ("observation_space", self.observation_space, loaded.observation_space),
                 ("action_space", self.action_space, loaded.action_space),
                 ("n_envs", self.n_envs, loaded.n_envs),
-                ("sequence_length", self.burn_in + self.sequence_length, loaded.sequence_length),
-                ("store_lstm_states", self.stored_state, getattr(loaded, "store_lstm_states", False)),
+                ("sequence_length", self.sequence_length, loaded.sequence_length),
+                ("stored_state", self.stored_state, loaded.stored_state),
                 ("burn_in", self.burn_in, loaded.burn_in),
                 ("prioritized", self.prioritized, isinstance(loaded, PrioritizedSequenceReplayBuffer)),
             ):
@@ -686,32 +678,29 @@ class ADRQN(DQN):
         self.policy.set_training_mode(True)
         self._update_learning_rate(self.policy.optimizer)
         losses, q_means = [], []
-        length, burn_in = self.sequence_length, self.burn_in
+        length = self.sequence_length
         sample_kwargs = {}
         if self.prioritized:  # β anneals linearly from priority_beta to 1 over training
             beta = LinearSchedule(self.priority_beta, 1.0, 1.0)(self._current_progress_remaining)
             sample_kwargs["beta"] = beta
             self.logger.record("train/priority_beta", beta)
         for _ in range(gradient_steps):
+            # The batch's parts come apart: the burn-in (its observations, lengths and the start state) only warms up
+            # the state; actions, rewards, dones and mask are the L trained steps'.
             data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env, **sample_kwargs)
-            # Steps burn_in .. burn_in + L - 1 are trained; the burn-in steps only warm up the state (those before the
-            # episode start are front padding, skipped: data.burn_in_lengths).
-            actions, rewards, dones, mask = (x[:, burn_in:] for x in (data.actions, data.rewards, data.dones, data.mask))
+            actions, rewards, dones, mask = data.actions, data.rewards, data.dones, data.mask
             n_valid = mask.sum().clamp(min=1.0)
-            start_state = data.lstm_states if self.stored_state else None  # None: the paper's zero state
-            burn = _BurnIn(burn_in=burn_in, burn_in_lengths=data.burn_in_lengths)
             if self.double_q:
                 # One online pass over all L + 1 observations serves both the current Q-values (steps 0..L-1, with
                 # gradient) and the choice of the next actions (steps 1..L, detached).
-                online_q = self.q_net.q_values_sequence(data.observations, start_state, **burn)
+                online_q = self.q_net.q_values_batch(data)
                 current_q, next_actions = online_q[:, :length], online_q[:, 1:].detach().argmax(dim=2, keepdim=True)
             else:
                 # The online net needs only the first L observations (the LSTM is causal).
-                current_obs = slice_time(data.observations, 0, burn_in + length)
-                current_q = self.q_net.q_values_sequence(current_obs, start_state, **burn)
+                current_q = self.q_net.q_values_batch(data, include_next=False)
             with th.no_grad():
                 # Q(h_t, a_t, o_{t+1}, ·; θ⁻) for t = 0..L-1: the target net over all L + 1 observations.
-                target_all = self.q_net_target.q_values_sequence(data.observations, start_state, **burn)[:, 1:]
+                target_all = self.q_net_target.q_values_batch(data)[:, 1:]
                 if self.double_q:
                     next_q = th.gather(target_all, dim=2, index=next_actions).squeeze(-1)
                 else:
@@ -726,13 +715,9 @@ class ADRQN(DQN):
                 per_step = F.smooth_l1_loss(current_q, target_q, reduction="none")
             else:
                 per_step = F.mse_loss(current_q, target_q, reduction="none")
-            if self.prioritized:
-                # Every window has at least its first trained step, so the buffer's weights (normalised over the
-                # batch) apply as they are.
-                assert data.weights is not None and data.indices is not None
-                loss = (per_step * mask * data.weights[:, None]).sum() / n_valid
-            else:
-                loss = (per_step * mask).sum() / n_valid
+            # Every window has at least its first trained step, so the buffer's weights (normalised over the batch;
+            # ones for uniform replay) apply as they are.
+            loss = (per_step * mask * data.weights[:, None]).sum() / n_valid
 
             self.policy.optimizer.zero_grad()
             loss.backward()
@@ -743,8 +728,7 @@ class ADRQN(DQN):
             with deferred_sigint():  # an update is applied whole (weights, priorities, count) or not at all
                 self.policy.optimizer.step()
                 if self.prioritized:  # a PrioritizedSequenceReplayBuffer (checked in _setup_model)
-                    assert data.indices is not None  # asserted with the weights above
-                    cast(PrioritizedSequenceReplayBuffer, self.replay_buffer).update_priorities(data.indices, priorities)
+                    self.replay_buffer.update_priorities(data.indices, priorities)
                 self._n_updates += 1
             losses.append(loss.detach())
             q_means.append((current_q.detach() * mask).sum() / n_valid)

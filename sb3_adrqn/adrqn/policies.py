@@ -18,7 +18,7 @@ from torch import nn
 from torch.nn.utils.rnn import pack_padded_sequence
 
 from sb3_adrqn.common.torch_layers import ActionObservationExtractor, PaperCNN, split_observation_space
-from sb3_adrqn.common.type_aliases import RNNStates, TorchRNNStates
+from sb3_adrqn.common.type_aliases import RNNStates, SequenceBatch, TorchRNNStates
 
 ActionInput = Literal["coupled", "decoupled", "none"]
 #: Inside the network, the recurrent streams stay apart: one ``(h, c)`` per LSTM (one, or DDRQN's two), and the
@@ -219,29 +219,44 @@ class RecurrentQNetwork(BaseModel):
         self,
         obs: PyTorchObs,
         lstm_states: TorchRNNStates | None = None,
-        burn_in: int = 0,
+        burn_in_observations: PyTorchObs | None = None,
         burn_in_lengths: th.Tensor | None = None,
     ) -> th.Tensor:
         """
-        Q-values for whole sequences (training), one ``nn.LSTM`` call per stream over all steps.
+        Q-values for whole sequences (training), one ``nn.LSTM`` call per stream over all steps: the burn-in steps
+        first warm up the state, without gradient, then every step of ``obs`` gets its Q-values.
 
         :param obs: Observations ``[B, T, ...]`` (a dict of such tensors for Dict spaces).
-        :param lstm_states: Initial state, zeros when ``None`` (the paper's random updates). With front-padded burn-in,
-            the state before each window's first real step.
-        :param burn_in: The first ``burn_in`` steps only warm up the state, without gradient, and get no Q-values.
+        :param lstm_states: Initial state, each ``(n_layers, B, state_size)``; zeros when ``None`` (the paper's random
+            updates). With front-padded burn-in, the state before each window's first real step.
+        :param burn_in_observations: Observations ``[B, K, ...]`` of the steps before ``obs``, which only warm up the
+            state and get no Q-values; ``None``: no burn-in.
         :param burn_in_lengths: How many of the burn-in steps of each window are real, ``[B]`` on the CPU: the last
             ones; the front padding is skipped, so the LSTM starts from ``lstm_states`` at the first real step (a
             window whose episode starts at its first trained step starts there). ``None``: all are real.
-        :return: Q-values ``[B, T - burn_in, n_actions]``.
+        :return: Q-values ``[B, T, n_actions]``.
         """
         states = self._split_state(lstm_states)
-        if burn_in > 0:
+        if burn_in_observations is not None and _time_steps(burn_in_observations) > 0:
             with th.no_grad():
-                states = self._burn_in(slice_time(obs, 0, burn_in), states, burn_in_lengths)
-            obs = slice_time(obs, burn_in, None)
+                states = self._burn_in(burn_in_observations, states, burn_in_lengths)
         latent, _ = self._recurrent(self._sequence_features(obs), states)
         assert latent is not None
         return self.q_net(latent)
+
+    def q_values_batch(self, batch: SequenceBatch, include_next: bool = True) -> th.Tensor:
+        """
+        Q-values of a sampled batch's trained steps: from its start state (zeros without a stored state), over its
+        burn-in without gradient, then along its trained steps.
+
+        :param batch: A batch of the replay buffer.
+        :param include_next: Also the Q-values of the next observation of each trained step: ``Q(h_{t+1}, ·)`` at
+            position ``t + 1`` (what the targets need). ``False``: the ``L`` trained steps only (the LSTM is causal:
+            the same values, one step less to compute).
+        :return: Q-values ``[B, L + 1, n_actions]``, or ``[B, L, n_actions]`` without ``include_next``.
+        """
+        obs = batch.observations if include_next else slice_time(batch.observations, 0, -1)
+        return self.q_values_sequence(obs, batch.start_states, batch.burn_in_observations, batch.burn_in_lengths)
 
     def _burn_in(self, obs: PyTorchObs, states: StreamStates | None, lengths: th.Tensor | None) -> StreamStates:
         """The streams' states after the real burn-in steps of each window (the last ``lengths[b]`` of ``obs[b]``)."""
@@ -342,6 +357,12 @@ def slice_time(obs: PyTorchObs, start: int, stop: int | None) -> PyTorchObs:
     if isinstance(obs, dict):
         return {key: value[:, start:stop] for key, value in obs.items()}
     return obs[:, start:stop]
+
+
+def _time_steps(obs: PyTorchObs) -> int:
+    """The length ``T`` of ``[B, T, ...]`` observations (a tensor or a dict of tensors)."""
+    first = obs[next(iter(obs))] if isinstance(obs, dict) else obs
+    return int(first.shape[1])
 
 
 def _run_lstm(

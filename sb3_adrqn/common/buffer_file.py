@@ -28,7 +28,11 @@ from stable_baselines3.common.utils import get_device
 from sb3_adrqn.common.sum_tree import SumTree
 
 FORMAT = "sb3-adrqn-replay-buffer"
-VERSION = 1
+#: Version 2: ``sequence_length`` counts the trained steps only and the stored state is ``stored_state``; version 1
+#: (``sequence_length`` = burn-in + trained steps, ``store_lstm_states``) is read and translated by
+#: :func:`~sb3_adrqn.common.buffers.upgrade_saved_attributes`.
+VERSION = 2
+READABLE_VERSIONS = (1, 2)
 ZIP_MAGIC = b"PK\x03\x04"
 _EOCD_MAGIC = b"PK\x05\x06"
 _TRAILER_PREFIX = b"sb3-adrqn-sha256:"
@@ -201,8 +205,11 @@ def read_meta(file: IO[bytes], name: str) -> tuple[dict[str, Any], Any]:
         raise ValueError(f"{name} cannot be read as a replay buffer file: {exc!r}") from exc
     if not isinstance(meta, dict) or meta.get("format") != FORMAT:
         raise ValueError(f"{name} is not a {FORMAT} file")
-    if meta.get("version") != VERSION:
-        raise ValueError(f"{name} is a {FORMAT} file of version {meta.get('version')}; this version reads {VERSION}")
+    if meta.get("version") not in READABLE_VERSIONS:
+        raise ValueError(
+            f"{name} is a {FORMAT} file of version {meta.get('version')}; this version reads "
+            + " and ".join(map(str, READABLE_VERSIONS))
+        )
     return meta, archive
 
 

@@ -11,7 +11,7 @@ from stable_baselines3.common.vec_env import VecNormalize
 
 from sb3_adrqn.common.interrupts import deferred_sigint
 from sb3_adrqn.common.sum_tree import SumTree
-from sb3_adrqn.common.type_aliases import RecurrentSequenceReplayBufferSamples
+from sb3_adrqn.common.type_aliases import SequenceBatch
 
 try:
     import psutil
@@ -31,24 +31,28 @@ def _map(fn, obs: Any) -> Any:
 class RecurrentSequenceReplayBuffer(ReplayBuffer):
     """
     Replay buffer for recurrent Q-learning: it stores transitions per env in SB3's ``(buffer_size // n_envs, n_envs,
-    ...)`` layout and samples windows of ``sequence_length`` consecutive steps of one episode of one env.
+    ...)`` layout and samples training windows of one episode of one env as a
+    :class:`~sb3_adrqn.common.type_aliases.SequenceBatch`. The buffer owns the window's layout: ``burn_in`` steps
+    that only warm up the LSTM state, then ``sequence_length`` trained steps and the next observation of the last one,
+    each part a field of its own.
 
     Memory: each observation is stored once. The next observation of step ``t`` is the observation stored at
     ``t + 1``; the latest next observation of a running episode is written ahead into the slot at the write head,
     and the terminal observations that VecEnv auto-reset replaces by a reset observation are kept in a small side
     store. Per transition this costs about one observation (vs two for SB3's default ``ReplayBuffer``).
 
-    Sampling (vectorised, with replacement): a start ``(t, env)`` is drawn uniformly among the stored transitions;
-    the window covers ``t .. t + L - 1`` and is cut (masked, zero padded) after the first episode end and at the
-    write head, so a window never mixes two episodes or two envs and never reads data not yet written.
+    Sampling (vectorised, with replacement): a first trained step ``(t, env)`` is drawn uniformly among the stored
+    transitions; the trained steps are ``t .. t + L - 1``, cut (masked, zero padded) after the first episode end and
+    at the write head, so a window never mixes two episodes or two envs and never reads data not yet written.
     Time-limit truncations (``info["TimeLimit.truncated"]``) end the window but are bootstrapped, not terminal.
 
-    With ``burn_in = k > 0`` the window also covers the ``k`` steps before its start, ``t - k .. t + L - k - 1`` in
-    all: ``t`` is the first trained step, drawn uniformly as above (so the first steps of every episode are trained
-    too), and the burn-in steps that lie before the episode's first step (or before the oldest stored one) are
-    padding at the front of the window. The valid burn-in steps are the last ``burn_in_lengths`` of the ``k``.
+    With ``burn_in = k > 0`` the window also covers the ``k`` steps before ``t``, ``t - k .. t - 1``: ``t`` is drawn
+    as above (so the first steps of every episode are trained too), and the burn-in steps that lie before the
+    episode's first step (or before the oldest stored one) are front padding. The real burn-in steps are the last
+    ``burn_in_lengths`` of the ``k``.
 
-    :param buffer_size: Max number of transitions (over all envs).
+    :param buffer_size: Max number of transitions (over all envs); each env's share must hold a window and its next
+        observation: ``buffer_size // n_envs >= burn_in + sequence_length + 1``.
     :param observation_space: Observation space (``Box`` or ``Dict``, e.g. from ``PrevActionWrapper``).
     :param action_space: Action space (``Discrete``, any ``start``): actions are stored as indices
         ``action - start`` in ``[0, n)``, the Q head's outputs, and sampled as such.
@@ -56,16 +60,14 @@ class RecurrentSequenceReplayBuffer(ReplayBuffer):
     :param n_envs: Number of parallel environments.
     :param optimize_memory_usage: Accepted for SB3 compatibility; observations are always stored once.
     :param handle_timeout_termination: Bootstrap through time-limit truncations (SB3's semantics).
-    :param sequence_length: Length ``L`` of the sampled windows.
-    :param store_lstm_states: Also store the acting-time LSTM state of every step (R2D2's "stored state"), given
-        before each ``add`` with :meth:`set_acting_states`, and return it for each window's first valid step.
-    :param burn_in: How many of the ``sequence_length`` steps of a window come before its first trained step (R2D2's
-        burn-in); they may reach before the episode start, as front padding.
+    :param sequence_length: Number ``L`` of trained steps per window (the algorithm's ``sequence_length``).
+    :param stored_state: Also store the acting-time LSTM state of every step (R2D2's "stored state"), given before
+        each ``add`` with :meth:`set_acting_states`, and return it for each window's first real step.
+    :param burn_in: Number of steps before the first trained step that only warm up the LSTM state (R2D2's burn-in);
+        they may reach before the episode start, as front padding.
     """
 
     observations: ObsArray  # type: ignore[assignment]  # SB3's ReplayBuffer declares an array; Dict spaces store a dict
-    #: The class default serves buffers pickled before they had a burn-in (their windows had none).
-    burn_in: int = 0
 
     def __init__(
         self,
@@ -77,7 +79,7 @@ class RecurrentSequenceReplayBuffer(ReplayBuffer):
         optimize_memory_usage: bool = False,
         handle_timeout_termination: bool = True,
         sequence_length: int = 10,
-        store_lstm_states: bool = False,
+        stored_state: bool = False,
         burn_in: int = 0,
     ) -> None:
         # ReplayBuffer.__init__ would allocate a second copy of the observations (next_observations) and does
@@ -89,21 +91,19 @@ class RecurrentSequenceReplayBuffer(ReplayBuffer):
             isinstance(sub, spaces.Dict) for sub in observation_space.spaces.values()
         ):
             raise ValueError(f"Nested Dict observation spaces are not supported: {observation_space}")
-        sequence_length = int(sequence_length)
+        sequence_length, burn_in = int(sequence_length), int(burn_in)
         if sequence_length < 1:
             raise ValueError(f"sequence_length must be >= 1, got {sequence_length}")
+        if burn_in < 0:
+            raise ValueError(f"burn_in must be >= 0, got {burn_in}")
         self.buffer_size = max(buffer_size // n_envs, 1)
-        if sequence_length + 1 > self.buffer_size:
+        window = burn_in + sequence_length
+        if window + 1 > self.buffer_size:
             raise ValueError(
-                f"sequence_length={sequence_length} is longer than the buffer can hold per env: "
-                f"buffer_size // n_envs = {buffer_size} // {n_envs} = {self.buffer_size} slots, "
-                f"which must be at least sequence_length + 1"
-            )
-        burn_in = int(burn_in)
-        if not 0 <= burn_in < sequence_length:
-            raise ValueError(
-                f"burn_in must be >= 0 and leave at least one trained step of the sequence_length={sequence_length}, "
-                f"got {burn_in}"
+                f"The training window is longer than the buffer can hold per env: burn_in + sequence_length = "
+                f"{burn_in} + {sequence_length} = {window} steps plus the next observation need {window + 1} slots, "
+                f"but buffer_size // n_envs = {buffer_size} // {n_envs} = {buffer_size // n_envs}; "
+                f"use buffer_size >= {(window + 1) * n_envs}"
             )
         self.sequence_length = sequence_length
         self.burn_in = burn_in
@@ -123,7 +123,7 @@ class RecurrentSequenceReplayBuffer(ReplayBuffer):
             lambda _, key: np.zeros((0, *self._shape(key)), self._space(key).dtype), self._keys()
         )
         self._free_slots: list[int] = []
-        self.store_lstm_states = store_lstm_states
+        self.stored_state = bool(stored_state)
         # Allocated at the first add, when the state shape is known: (size, n_envs, n_layers, hidden) each.
         self.hidden_states: np.ndarray | None = None
         self.cell_states: np.ndarray | None = None
@@ -136,6 +136,11 @@ class RecurrentSequenceReplayBuffer(ReplayBuffer):
                     "This system does not have apparently enough memory to store the complete replay buffer "
                     f"{per_step / 1e9:.2f}GB > {psutil.virtual_memory().available / 1e9:.2f}GB"
                 )
+
+    @property
+    def window_length(self) -> int:
+        """Steps per window: ``burn_in + sequence_length`` (the next observation of the last step comes on top)."""
+        return self.burn_in + self.sequence_length
 
     # -- helpers -------------------------------------------------------------------------------------------------
     def _keys(self) -> Any:
@@ -185,7 +190,7 @@ class RecurrentSequenceReplayBuffer(ReplayBuffer):
     def set_acting_states(self, states: tuple[np.ndarray, np.ndarray]) -> None:
         """
         Give the LSTM state ``(h, c)``, each ``(n_layers, n_envs, hidden)``, with which the agent acted on the
-        observations of the next :meth:`add` (after the reset at episode starts). Needed with ``store_lstm_states``.
+        observations of the next :meth:`add` (after the reset at episode starts). Needed with ``stored_state``.
         """
         self._acting_states = (np.asarray(states[0], dtype=np.float32), np.asarray(states[1], dtype=np.float32))
 
@@ -210,8 +215,8 @@ class RecurrentSequenceReplayBuffer(ReplayBuffer):
         self._check_finite("next observation", next_obs)
         self._check_finite("reward", reward)
         done = np.asarray(done, dtype=bool).reshape(self.n_envs)
-        if self.store_lstm_states and self._acting_states is None:
-            raise ValueError("store_lstm_states=True: call set_acting_states(...) before each add()")
+        if self.stored_state and self._acting_states is None:
+            raise ValueError("stored_state=True: call set_acting_states(...) before each add()")
         with deferred_sigint():  # a KeyboardInterrupt never leaves a half-written step
             self._write(obs, next_obs, action_index, reward, done, infos)
             self._acting_states = None
@@ -284,7 +289,7 @@ class RecurrentSequenceReplayBuffer(ReplayBuffer):
 
             _map(store, self.terminal_observations)
 
-        if self.store_lstm_states:
+        if self.stored_state:
             assert self._acting_states is not None
             h, c = (np.swapaxes(s, 0, 1) for s in self._acting_states)  # (n_envs, n_layers, hidden)
             if self.hidden_states is None:
@@ -323,13 +328,13 @@ class RecurrentSequenceReplayBuffer(ReplayBuffer):
     # -- sampling ------------------------------------------------------------------------------------------------
     def sample(  # type: ignore[override]  # SB3's ReplayBuffer.sample returns ReplayBufferSamples
         self, batch_size: int, env: VecNormalize | None = None
-    ) -> RecurrentSequenceReplayBufferSamples:
+    ) -> SequenceBatch:
         """
-        Sample ``batch_size`` windows (with replacement).
+        Sample ``batch_size`` windows (with replacement), uniformly over their first trained step.
 
         :param batch_size: Number of windows ``B``.
         :param env: Associated VecNormalize env, to normalize observations and rewards.
-        :return: Observations ``[B, L + 1, ...]`` and actions, rewards, dones, mask ``[B, L]``.
+        :return: The windows' burn-in part, trained steps and next observation, apart (weights of one, no indices).
         """
         if self.size() == 0:
             raise ValueError("Cannot sample from an empty replay buffer")
@@ -341,65 +346,78 @@ class RecurrentSequenceReplayBuffer(ReplayBuffer):
         env_indices = np.random.randint(0, self.n_envs, size=batch_size)
         return self._get_windows(starts, env_indices, env)
 
-    def _window_mask(self, starts: np.ndarray, env_indices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def update_priorities(self, indices: np.ndarray | None, priorities: np.ndarray | None) -> None:
         """
-        Time indices ``[B, sequence_length]`` of the windows whose first trained step is ``starts``, and the mask of
-        their real steps: the burn-in steps of the same episode before the start (a suffix of the burn-in part), then
-        the steps from the start up to the episode end or the write head (a prefix of the trained part).
+        Uniform replay keeps no priorities: nothing to do. :class:`PrioritizedSequenceReplayBuffer` sets them, so the
+        algorithm gives every batch's priorities back without asking which buffer it has.
+
+        :param indices: The ``indices`` of a :class:`~sb3_adrqn.common.type_aliases.SequenceBatch` (``None`` here).
+        :param priorities: The new priorities of its windows (``None``: none computed, for uniform replay).
+        """
+
+    def _window_mask(self, starts: np.ndarray, env_indices: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """
+        Time indices ``[B, burn_in + sequence_length]`` of the windows whose first trained step is ``starts``, the mask
+        ``[B, burn_in]`` of their real burn-in steps (those of the same episode before the start: a suffix) and the mask
+        ``[B, sequence_length]`` of their real trained steps (from the start up to the episode end or the write head:
+        a prefix).
         """
         burn_in, size = self.burn_in, self.buffer_size
-        offsets = np.arange(self.sequence_length) - burn_in  # relative to the start
+        offsets = np.arange(self.window_length) - burn_in  # relative to the start
         time_idx = (starts[:, None] + offsets) % size
         env_col = env_indices[:, None]
         trained = offsets[burn_in:]
         written = (self.pos - starts) % size if self.full else self.pos - starts
         ends = self.dones[time_idx[:, burn_in:], env_col] > 0
         ended_before = (np.cumsum(ends, axis=1) - ends) > 0
-        mask_trained = (trained[None, :] < written[:, None]) & ~ended_before
+        mask = (trained[None, :] < written[:, None]) & ~ended_before
         if burn_in == 0:
-            return time_idx, mask_trained
+            return time_idx, np.zeros((starts.shape[0], 0), dtype=bool), mask
         # Burn-in step at distance m = 1..k before the start: stored (not older than the oldest stored step, which
         # is the one after the write head once the buffer is full) and no episode end at distances 1..m.
         stored = (starts - self.pos - 1) % size if self.full else starts
         distance = np.arange(burn_in, 0, -1)  # the burn-in positions, earliest first
         back = self.dones[time_idx[:, :burn_in], env_col] > 0  # an episode ended at this step
         ended_after = np.cumsum(back[:, ::-1], axis=1)[:, ::-1] > 0  # an episode end here or later, before the start
-        mask_burn = (distance[None, :] <= stored[:, None]) & ~ended_after
-        return time_idx, np.concatenate([mask_burn, mask_trained], axis=1)
+        burn_in_mask = (distance[None, :] <= stored[:, None]) & ~ended_after
+        return time_idx, burn_in_mask, mask
 
-    def _get_windows(
-        self, starts: np.ndarray, env_indices: np.ndarray, env: VecNormalize | None = None
-    ) -> RecurrentSequenceReplayBufferSamples:
-        burn_in = self.burn_in
-        batch_size, seq_len = starts.shape[0], self.sequence_length
-        time_idx, mask = self._window_mask(starts, env_indices)
+    def _get_windows(self, starts: np.ndarray, env_indices: np.ndarray, env: VecNormalize | None = None) -> SequenceBatch:
+        burn_in, length = self.burn_in, self.sequence_length
+        batch_size = starts.shape[0]
+        time_idx, burn_in_mask, mask = self._window_mask(starts, env_indices)
+        steps = time_idx[:, burn_in:]  # the trained steps
         env_col = env_indices[:, None]
         rows = np.arange(batch_size)
-        burn_in_lengths = mask[:, :burn_in].sum(axis=1)
-        last = burn_in + mask[:, burn_in:].sum(axis=1) - 1  # the last real step (the start itself is always real)
-        last_t = time_idx[rows, last]
-        obs_time_idx = (starts[:, None] + np.arange(seq_len + 1) - burn_in) % self.buffer_size
-        # Observation positions used: the real steps and the next observation of the last one.
-        obs_mask = np.concatenate([mask, np.zeros((batch_size, 1), dtype=bool)], axis=1)
-        obs_mask[rows, last + 1] = True
+        burn_in_lengths = burn_in_mask.sum(axis=1)
+        last = mask.sum(axis=1) - 1  # the last real trained step (the first one is always real)
+        last_t = steps[rows, last]
+        # Observations of the whole window in one gather: the real burn-in and trained steps and the next observation
+        # of the last real one; the rest is zeros. The batch gets the burn-in part and the rest apart (views).
+        obs_time_idx = (starts[:, None] + np.arange(burn_in + length + 1) - burn_in) % self.buffer_size
+        obs_mask = np.concatenate([burn_in_mask, mask, np.zeros((batch_size, 1), dtype=bool)], axis=1)
+        obs_mask[rows, burn_in + last + 1] = True
         term_rows = np.flatnonzero(self.dones[last_t, env_indices] > 0)
         term_slots = self.terminal_slot[last_t[term_rows], env_indices[term_rows]]
 
         def gather(arr: np.ndarray, key: str | None) -> np.ndarray:
             out = arr[obs_time_idx, env_col]
             out[~obs_mask] = 0
-            out[term_rows, last[term_rows] + 1] = _get(self.terminal_observations, key)[term_slots]
+            out[term_rows, burn_in + last[term_rows] + 1] = _get(self.terminal_observations, key)[term_slots]
             return out
 
-        observations = self._normalize_obs(_map(gather, self.observations), env)
-        actions = np.where(mask, self.actions[time_idx, env_col], 0)
-        rewards = np.where(mask, self._normalize_reward(self.rewards[time_idx, env_col], env), 0.0)
-        dones = self.dones[time_idx, env_col]
+        def tensors(obs: ObsArray, start: int, stop: int | None) -> th.Tensor | dict[str, th.Tensor]:
+            return _map(lambda arr, _: self.to_torch(arr[:, start:stop], copy=False), obs)
+
+        window_observations = self._normalize_obs(_map(gather, self.observations), env)
+        actions = np.where(mask, self.actions[steps, env_col], 0)
+        rewards = np.where(mask, self._normalize_reward(self.rewards[steps, env_col], env), 0.0)
+        dones = self.dones[steps, env_col]
         if self.handle_timeout_termination:
-            dones = dones * (1.0 - self.timeouts[time_idx, env_col])
+            dones = dones * (1.0 - self.timeouts[steps, env_col])
         dones = np.where(mask, dones, 0.0)
-        lstm_states: tuple[th.Tensor, th.Tensor] | None = None
-        if self.store_lstm_states and self.hidden_states is not None:
+        start_states: tuple[th.Tensor, th.Tensor] | None = None
+        if self.stored_state and self.hidden_states is not None:
             assert self.cell_states is not None  # allocated with hidden_states
             # At each window's first real step; (B, n_layers, hidden) -> (n_layers, B, hidden), the layout nn.LSTM takes
             first = (starts - burn_in_lengths) % self.buffer_size
@@ -407,16 +425,36 @@ class RecurrentSequenceReplayBuffer(ReplayBuffer):
             def stored(arr: np.ndarray) -> th.Tensor:
                 return self.to_torch(np.ascontiguousarray(np.swapaxes(arr[first, env_indices], 0, 1)))
 
-            lstm_states = (stored(self.hidden_states), stored(self.cell_states))
-        return RecurrentSequenceReplayBufferSamples(
-            observations=_map(lambda arr, _: self.to_torch(arr, copy=False), observations),
+            start_states = (stored(self.hidden_states), stored(self.cell_states))
+        return SequenceBatch(
+            burn_in_observations=tensors(window_observations, 0, burn_in) if burn_in else None,
+            burn_in_lengths=th.as_tensor(burn_in_lengths, dtype=th.int64) if burn_in else None,
+            observations=tensors(window_observations, burn_in, None),
             actions=self.to_torch(actions, copy=False).long(),
             rewards=self.to_torch(rewards.astype(np.float32), copy=False),
             dones=self.to_torch(dones.astype(np.float32), copy=False),
             mask=self.to_torch(mask.astype(np.float32), copy=False),
-            lstm_states=lstm_states,
-            burn_in_lengths=th.as_tensor(burn_in_lengths, dtype=th.int64) if burn_in else None,
+            start_states=start_states,
+            weights=th.ones(batch_size, device=self.device),
+            indices=None,
         )
+
+
+def upgrade_saved_attributes(attributes: dict[str, Any], burn_in: int) -> None:
+    """
+    Bring the attributes of a saved buffer (a buffer file's or a pickle's) to this version's layout, in place. Buffers
+    saved by earlier versions (buffer files of format version 1, and their pickles) counted the burn-in in
+    ``sequence_length`` (``burn_in + L``) and named the stored state ``store_lstm_states``; buffers pickled before
+    buffers had a burn-in have none: they hold the same data and are sampled with the loading model's.
+
+    :param attributes: The buffer's attributes by name (its ``vars``, or a buffer file's plain attributes).
+    :param burn_in: The burn-in of the loading model, for a buffer saved without one.
+    """
+    if "stored_state" not in attributes:  # the layout of the buffer file format's version 1
+        if "sequence_length" in attributes:
+            attributes["sequence_length"] = int(attributes["sequence_length"]) - int(attributes.get("burn_in", burn_in))
+        attributes["stored_state"] = bool(attributes.pop("store_lstm_states", False))
+    attributes.setdefault("burn_in", burn_in)
 
 
 def _get(obs: Any, key: str | None) -> Any:
@@ -463,14 +501,15 @@ class PrioritizedSequenceReplayBuffer(RecurrentSequenceReplayBuffer):
 
     def sample(  # type: ignore[override]  # SB3's ReplayBuffer.sample returns ReplayBufferSamples, takes no beta
         self, batch_size: int, env: VecNormalize | None = None, beta: float = 0.4
-    ) -> RecurrentSequenceReplayBufferSamples:
+    ) -> SequenceBatch:
         """
         Sample ``batch_size`` windows in proportion to their priority.
 
         :param batch_size: Number of windows ``B``.
         :param env: Associated VecNormalize env, to normalize observations and rewards.
         :param beta: Importance-sampling exponent ``β`` (0: no correction, 1: full correction).
-        :return: As :meth:`RecurrentSequenceReplayBuffer.sample`, plus ``weights`` and ``indices``.
+        :return: As :meth:`RecurrentSequenceReplayBuffer.sample`, with importance-sampling ``weights`` and the
+            ``indices`` to give back to :meth:`update_priorities`.
         """
         if self.size() == 0:
             raise ValueError("Cannot sample from an empty replay buffer")
@@ -490,13 +529,15 @@ class PrioritizedSequenceReplayBuffer(RecurrentSequenceReplayBuffer):
         leaves[flat] = self.max_priority**self.alpha
         self.priorities.update(np.arange(leaves.size), leaves)
 
-    def update_priorities(self, indices: np.ndarray, priorities: np.ndarray) -> None:
+    def update_priorities(self, indices: np.ndarray | None, priorities: np.ndarray | None) -> None:
         """
         Set the priorities of the windows sampled at ``indices`` (the ``indices`` of a sample).
 
         :param indices: Flat start indices ``t * n_envs + env``.
         :param priorities: New priorities ``p_i >= 0`` (before the exponent ``α``).
         """
+        if indices is None or priorities is None:
+            raise ValueError("update_priorities needs the indices of a prioritised sample and their priorities")
         priorities = np.asarray(priorities, dtype=np.float64).reshape(-1)
         if not np.all(np.isfinite(priorities)):
             raise ValueError(f"Non-finite priorities (NaN or inf, a diverging TD error?): {priorities}")

@@ -14,34 +14,46 @@ RNNStates = tuple[np.ndarray, np.ndarray]
 TorchRNNStates = tuple[th.Tensor, th.Tensor]
 
 
-class RecurrentSequenceReplayBufferSamples(NamedTuple):
+class SequenceBatch(NamedTuple):
     """
-    A batch of ``B`` windows of ``L`` consecutive transitions from one episode of one env.
+    A batch of ``B`` training windows, each of one episode of one env: ``burn_in`` steps that only warm up the LSTM
+    state, then ``L`` (``sequence_length``) trained steps and the next observation of the last one. The parts come
+    apart: nothing downstream slices the window.
 
-    :param observations: ``L + 1`` observations per window, shaped ``[B, L + 1, ...]`` (a dict of such tensors for
-        Dict spaces). Position ``k + 1`` is the next observation of step ``k``; when step ``k`` ends the episode it is
-        the terminal observation that the VecEnv auto-reset replaced. Padded positions are zeros.
-    :param actions: Actions ``a_t`` taken, ``[B, L]`` (long).
+    :param burn_in_observations: The observations of the burn-in steps, ``[B, burn_in, ...]`` (a dict of such
+        tensors for Dict spaces), the steps right before the first trained one; ``None`` without burn-in. The steps
+        before the episode start (or the oldest stored step) are front padding, zeros.
+    :param burn_in_lengths: With burn-in: how many of the burn-in steps of each window are real (the last ones; the
+        rest is front padding), a CPU ``int64`` tensor ``[B]`` (packed sequences take their lengths on the CPU);
+        ``None`` without burn-in.
+    :param observations: The ``L`` trained steps' observations and the next observation of the last one,
+        ``[B, L + 1, ...]`` (a dict of such tensors for Dict spaces). Position ``k + 1`` is the next observation of
+        step ``k``; when step ``k`` ends the episode it is the terminal observation that the VecEnv auto-reset
+        replaced. Padded positions are zeros.
+    :param actions: Actions ``a_t`` taken at the trained steps, ``[B, L]`` (long, indices ``action - start``).
     :param rewards: Rewards ``r_t``, ``[B, L]``.
     :param dones: 1 where step ``t`` is terminal (not bootstrapped; time-limit truncations are 0), ``[B, L]``.
-    :param mask: 1 for real steps of the window, 0 for padding after the episode end or the write head, ``[B, L]``;
-        with burn-in also 0 for the burn-in steps before the episode start (front padding).
-    :param lstm_states: With ``store_lstm_states``: the acting-time ``(h, c)`` at each window's first real step (the
-        state the agent had before that observation), each ``(n_layers, B, hidden)``; else ``None``.
-    :param weights: With prioritised replay: the importance-sampling weight of each window, ``[B]``; else ``None``.
-    :param indices: With prioritised replay: the flat ``t * n_envs + env`` index of each window's start, ``[B]``, to
-        give back to ``update_priorities``; else ``None``.
-    :param burn_in_lengths: With burn-in: how many of the burn-in steps before each window's first trained step are
-        real (the last ones; the rest is front padding), a CPU ``int64`` tensor ``[B]`` (packed sequences take their
-        lengths on the CPU); else ``None``.
+    :param mask: 1 for the real trained steps, 0 for the padding after the episode end or the write head, ``[B, L]``
+        (a prefix of each window; the first step is always real).
+    :param start_states: With ``stored_state``: the acting-time ``(h, c)`` at each window's first real step, burn-in
+        included (the state the agent had before that observation), each ``(n_layers, B, state_size)``; ``None``:
+        the zero state.
+    :param weights: The importance-sampling weight of each window, ``[B]``: ones for uniform replay.
+    :param indices: With prioritised replay: the flat ``t * n_envs + env`` index of each window's first trained step,
+        ``[B]``, to give back to ``update_priorities``; ``None`` for uniform replay.
     """
 
+    burn_in_observations: th.Tensor | TensorDict | None
+    burn_in_lengths: th.Tensor | None
     observations: th.Tensor | TensorDict
     actions: th.Tensor
     rewards: th.Tensor
     dones: th.Tensor
     mask: th.Tensor
-    lstm_states: tuple[th.Tensor, th.Tensor] | None = None
-    weights: th.Tensor | None = None
-    indices: np.ndarray | None = None
-    burn_in_lengths: th.Tensor | None = None
+    start_states: TorchRNNStates | None
+    weights: th.Tensor
+    indices: np.ndarray | None
+
+
+#: The name of :class:`SequenceBatch` before it separated the burn-in part (kept for imports).
+RecurrentSequenceReplayBufferSamples = SequenceBatch

@@ -1,0 +1,17 @@
+"""Buffers as earlier versions saved them, for the tests that load those."""
+
+from sb3_adrqn.common.buffers import RecurrentSequenceReplayBuffer
+
+
+def to_version_1_layout(buffer: RecurrentSequenceReplayBuffer, burn_in: bool = True) -> RecurrentSequenceReplayBuffer:
+    """
+    Give ``buffer``, in place, the attributes of the window layout of buffer files of version 1 and of their pickles:
+    ``sequence_length`` counts the burn-in steps too and the stored state is ``store_lstm_states``. Without
+    ``burn_in``, also no ``burn_in`` attribute: a buffer pickled before buffers knew their burn-in.
+    """
+    attributes = vars(buffer)
+    attributes["sequence_length"] = buffer.burn_in + buffer.sequence_length
+    attributes["store_lstm_states"] = attributes.pop("stored_state")
+    if not burn_in:
+        del attributes["burn_in"]
+    return buffer
