@@ -6,7 +6,8 @@ import os
 import pickle
 import warnings
 import zipfile
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
+from functools import partial
 from pathlib import Path
 from typing import Any, ClassVar, Literal, TypeVar, cast
 
@@ -41,12 +42,24 @@ from sb3_adrqn.common.buffers import (
     upgrade_saved_attributes,
 )
 from sb3_adrqn.common.interrupts import deferred_sigint, handling_sigint
-from sb3_adrqn.common.type_aliases import RNNStates
+from sb3_adrqn.common.type_aliases import RNNStates, SequenceBatch
 
 SelfADRQN = TypeVar("SelfADRQN", bound="ADRQN")
 
 
-LOSSES = ("huber", "mse")
+def huber_loss(current_q: th.Tensor, target_q: th.Tensor) -> th.Tensor:
+    """The per-step Huber (smooth L1) TD loss, SB3's DQN loss."""
+    return F.smooth_l1_loss(current_q, target_q, reduction="none")
+
+
+def squared_loss(current_q: th.Tensor, target_q: th.Tensor) -> th.Tensor:
+    """The per-step squared TD error, the paper's loss."""
+    return F.mse_loss(current_q, target_q, reduction="none")
+
+
+#: The TD losses by the name ``loss`` takes, each per step (``[B, L]``: masked and weighted in ``train``).
+TD_LOSSES: dict[str, Callable[[th.Tensor, th.Tensor], th.Tensor]] = {"huber": huber_loss, "mse": squared_loss}
+LOSSES = tuple(TD_LOSSES)
 
 
 def paper_hyperparameters(total_timesteps: int) -> dict[str, Any]:
@@ -337,12 +350,18 @@ class ADRQN(DQN):
             kwargs[name] = value
         self.replay_buffer_kwargs = kwargs
         # SB3's OffPolicyAlgorithm knows ``n_steps`` too (for its NStepReplayBuffer) and would warn that it is ignored
-        # with our buffer: our n-step returns are computed inside the windows, in train().
+        # with our buffer: our n-step returns are computed inside the windows (n_step_targets). SB3 reads it in its
+        # _setup_model only, so it sees 1 there; the attribute is ours again right after.
         n_steps, self.n_steps = self.n_steps, 1
         try:
             super()._setup_model()
         finally:
             self.n_steps = n_steps
+        # The parts of the update that the options pick, chosen once (train() reads like the paper's update).
+        self._td_loss = TD_LOSSES[self.loss]
+        self._next_value = double_q_value if self.double_q else max_value
+        self._rescale, self._unrescale = (value_rescale, inverse_value_rescale) if self.value_rescaling else (_same, _same)
+        self._window_priorities = partial(host_priorities, eta=self.priority_eta) if self.prioritized else _no_priorities
 
     # -- acting --------------------------------------------------------------------------------------------------
     def predict(
@@ -657,6 +676,53 @@ class ADRQN(DQN):
 
     # -- learning ------------------------------------------------------------------------------------------------
     def train(self, gradient_steps: int, batch_size: int = 32) -> None:
+        if not self._ready_to_train(batch_size):
+            return
+        self.policy.set_training_mode(True)
+        self._update_learning_rate(self.policy.optimizer)
+        sample_kwargs = self._sample_kwargs()
+        losses, q_means = [], []
+        for _ in range(gradient_steps):
+            batch = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env, **sample_kwargs)
+            # Unroll from the window's start state: the burn-in without gradient, then Q(h_t, ·) for the L trained
+            # steps (and the next observations, from which double Q picks the next actions).
+            online_q = self.q_net.q_values_batch(batch, include_next=self.double_q)
+            with th.no_grad():
+                target_q = self._td_target(batch, online_q)
+            current_q = online_q[:, : self.sequence_length].gather(2, batch.actions.unsqueeze(-1)).squeeze(-1)
+            # Masked TD loss over the real steps, weighted per window (importance sampling; ones for uniform replay).
+            n_valid = batch.mask.sum().clamp(min=1.0)
+            loss = (self._td_loss(current_q, target_q) * batch.mask * batch.weights[:, None]).sum() / n_valid
+
+            self.policy.optimizer.zero_grad()
+            loss.backward()
+            th.nn.utils.clip_grad_norm_(self.policy.parameters(), self.max_grad_norm)
+            priorities = self._window_priorities(current_q.detach() - target_q, batch.mask)
+            with deferred_sigint():  # an update is applied whole (weights, priorities, count) or not at all
+                self.policy.optimizer.step()
+                self.replay_buffer.update_priorities(batch.indices, priorities)  # a no-op for uniform replay
+                self._n_updates += 1
+            losses.append(loss.detach())
+            q_means.append((current_q.detach() * batch.mask).sum() / n_valid)
+        self._record_train_stats(losses, q_means)
+
+    def _td_target(self, batch: SequenceBatch, online_q: th.Tensor) -> th.Tensor:
+        """
+        The TD targets ``[B, L]`` of a batch's trained steps (call without gradient): ``h(Σ_{k<m} γ^k r_{t+k} +
+        γ^m (1 - terminal) h⁻¹(V_{t+m}))`` over ``m`` up to ``n_steps`` real steps (:func:`n_step_targets`), where
+        ``V_{t+m}`` is the target net's value of the observation ``o_{t+m}`` (its max, or the value of the online net's
+        choice with double Q) and ``h`` the value rescaling (the identity without it).
+
+        :param batch: The sampled windows.
+        :param online_q: The online net's Q-values of the batch (``[B, L + 1, n_actions]`` with double Q).
+        """
+        # Q(h_{t+1}, ·; θ⁻) for t = 0..L-1: the target net along the window, one step further than the trained steps.
+        target_next = self.q_net_target.q_values_batch(batch)[:, 1:]
+        next_q = self._unrescale(self._next_value(target_next, online_q))
+        return self._rescale(n_step_targets(batch.rewards, batch.dones, batch.mask, next_q, self.gamma, self.n_steps))
+
+    def _ready_to_train(self, batch_size: int) -> bool:
+        """Whether the buffer holds enough to learn from (logged once if not; a warning once if it is still small)."""
         stored = self.replay_buffer.size() * self.replay_buffer.n_envs
         # A model resumed without its replay buffer is past learning_starts with an empty one: wait until it holds as
         # many transitions as a fresh run would have (never the case otherwise: a run stores every step it counts).
@@ -668,71 +734,24 @@ class ADRQN(DQN):
                     f"until it holds {needed} (learning_starts)"
                 )
                 self._logged_waiting = True
-            return
+            return False
         if stored < batch_size and not self._warned_small_buffer:
             warnings.warn(
                 f"Only {stored} transitions are stored for batches of {batch_size} windows: windows are sampled "
                 "with replacement until the buffer fills up (raise learning_starts to avoid repeats)."
             )
             self._warned_small_buffer = True
-        self.policy.set_training_mode(True)
-        self._update_learning_rate(self.policy.optimizer)
-        losses, q_means = [], []
-        length = self.sequence_length
-        sample_kwargs = {}
-        if self.prioritized:  # β anneals linearly from priority_beta to 1 over training
-            beta = LinearSchedule(self.priority_beta, 1.0, 1.0)(self._current_progress_remaining)
-            sample_kwargs["beta"] = beta
-            self.logger.record("train/priority_beta", beta)
-        for _ in range(gradient_steps):
-            # The batch's parts come apart: the burn-in (its observations, lengths and the start state) only warms up
-            # the state; actions, rewards, dones and mask are the L trained steps'.
-            data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env, **sample_kwargs)
-            actions, rewards, dones, mask = data.actions, data.rewards, data.dones, data.mask
-            n_valid = mask.sum().clamp(min=1.0)
-            if self.double_q:
-                # One online pass over all L + 1 observations serves both the current Q-values (steps 0..L-1, with
-                # gradient) and the choice of the next actions (steps 1..L, detached).
-                online_q = self.q_net.q_values_batch(data)
-                current_q, next_actions = online_q[:, :length], online_q[:, 1:].detach().argmax(dim=2, keepdim=True)
-            else:
-                # The online net needs only the first L observations (the LSTM is causal).
-                current_q = self.q_net.q_values_batch(data, include_next=False)
-            with th.no_grad():
-                # Q(h_t, a_t, o_{t+1}, ·; θ⁻) for t = 0..L-1: the target net over all L + 1 observations.
-                target_all = self.q_net_target.q_values_batch(data)[:, 1:]
-                if self.double_q:
-                    next_q = th.gather(target_all, dim=2, index=next_actions).squeeze(-1)
-                else:
-                    next_q = target_all.max(dim=2).values
-                if self.value_rescaling:
-                    next_q = inverse_value_rescale(next_q)
-                target_q = n_step_targets(rewards, dones, mask, next_q, self.gamma, self.n_steps)
-                if self.value_rescaling:
-                    target_q = value_rescale(target_q)
-            current_q = th.gather(current_q, dim=2, index=actions.unsqueeze(-1)).squeeze(-1)
-            if self.loss == "huber":
-                per_step = F.smooth_l1_loss(current_q, target_q, reduction="none")
-            else:
-                per_step = F.mse_loss(current_q, target_q, reduction="none")
-            # Every window has at least its first trained step, so the buffer's weights (normalised over the batch;
-            # ones for uniform replay) apply as they are.
-            loss = (per_step * mask * data.weights[:, None]).sum() / n_valid
+        return True
 
-            self.policy.optimizer.zero_grad()
-            loss.backward()
-            th.nn.utils.clip_grad_norm_(self.policy.parameters(), self.max_grad_norm)
-            if self.prioritized:
-                # The next sample depends on these priorities: one host copy per update is inherent here.
-                priorities = sequence_priorities(current_q.detach() - target_q, mask, self.priority_eta).cpu().numpy()
-            with deferred_sigint():  # an update is applied whole (weights, priorities, count) or not at all
-                self.policy.optimizer.step()
-                if self.prioritized:  # a PrioritizedSequenceReplayBuffer (checked in _setup_model)
-                    self.replay_buffer.update_priorities(data.indices, priorities)
-                self._n_updates += 1
-            losses.append(loss.detach())
-            q_means.append((current_q.detach() * mask).sum() / n_valid)
+    def _sample_kwargs(self) -> dict[str, float]:
+        """The buffer's ``sample`` keywords: prioritised replay's ``β``, annealed linearly from ``priority_beta`` to 1."""
+        if not self.prioritized:
+            return {}
+        beta = LinearSchedule(self.priority_beta, 1.0, 1.0)(self._current_progress_remaining)
+        self.logger.record("train/priority_beta", beta)
+        return {"beta": beta}
 
+    def _record_train_stats(self, losses: list[th.Tensor], q_means: list[th.Tensor]) -> None:
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         if losses:
             # One host sync per call, not per gradient step.
@@ -767,6 +786,12 @@ class ADRQN(DQN):
             "_warned_small_buffer",
             "_logged_waiting",
             "_steps",
+            # The parts of the update chosen from the options (_setup_model picks them again at load).
+            "_td_loss",
+            "_next_value",
+            "_rescale",
+            "_unrescale",
+            "_window_priorities",
         ]
 
 
@@ -799,6 +824,40 @@ def _file_path(path: Any, suffix: str) -> Path | None:
         target = Path(f"{target}_2")
     target.parent.mkdir(parents=True, exist_ok=True)
     return target
+
+
+def max_value(target_next: th.Tensor, online_q: th.Tensor) -> th.Tensor:
+    """The value of the next observation, ``max_a Q(h_{t+1}, a; θ⁻)`` (the paper's), ``[B, L]``."""
+    return target_next.max(dim=2).values
+
+
+def double_q_value(target_next: th.Tensor, online_q: th.Tensor) -> th.Tensor:
+    """
+    Double Q-learning's value of the next observation, ``Q(h_{t+1}, argmax_a Q(h_{t+1}, a; θ); θ⁻)``, ``[B, L]``.
+
+    :param target_next: The target net's Q-values of the next observations, ``[B, L, n_actions]``.
+    :param online_q: The online net's Q-values over the window and its next observation, ``[B, L + 1, n_actions]``.
+    """
+    next_actions = online_q[:, 1:].detach().argmax(dim=2, keepdim=True)
+    return th.gather(target_next, dim=2, index=next_actions).squeeze(-1)
+
+
+def _same(x: th.Tensor) -> th.Tensor:
+    """No value rescaling: the network learns ``Q`` itself."""
+    return x
+
+
+def host_priorities(td_errors: th.Tensor, mask: th.Tensor, eta: float) -> np.ndarray:
+    """
+    :func:`sequence_priorities` on the host, for the buffer's ``update_priorities``: the next sample depends on them,
+    so one host copy per update is inherent to prioritised replay.
+    """
+    return sequence_priorities(td_errors, mask, eta).cpu().numpy()
+
+
+def _no_priorities(td_errors: th.Tensor, mask: th.Tensor) -> None:
+    """Uniform replay keeps no priorities (its buffer's ``update_priorities`` is a no-op)."""
+    return None
 
 
 def sequence_priorities(td_errors: th.Tensor, mask: th.Tensor, eta: float) -> th.Tensor:
