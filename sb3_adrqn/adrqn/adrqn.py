@@ -6,9 +6,10 @@ import os
 import pickle
 import warnings
 import zipfile
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
+from functools import partial
 from pathlib import Path
-from typing import Any, ClassVar, Literal, TypedDict, TypeVar, cast
+from typing import Any, ClassVar, Literal, TypeVar, cast
 
 import numpy as np
 import torch as th
@@ -31,26 +32,34 @@ from sb3_adrqn.adrqn.policies import (
     MultiInputLstmPolicy,
     RecurrentDQNPolicy,
     RecurrentQNetwork,
-    slice_time,
 )
 from sb3_adrqn.checks import check_fraction, check_integer
 from sb3_adrqn.common import buffer_file
 from sb3_adrqn.common.atomic import atomic_write
-from sb3_adrqn.common.buffers import PrioritizedSequenceReplayBuffer, RecurrentSequenceReplayBuffer
+from sb3_adrqn.common.buffers import (
+    PrioritizedSequenceReplayBuffer,
+    RecurrentSequenceReplayBuffer,
+    upgrade_saved_attributes,
+)
 from sb3_adrqn.common.interrupts import deferred_sigint, handling_sigint
-from sb3_adrqn.common.type_aliases import RNNStates
+from sb3_adrqn.common.type_aliases import RNNStates, SequenceBatch
 
 SelfADRQN = TypeVar("SelfADRQN", bound="ADRQN")
 
 
-class _BurnIn(TypedDict):
-    """The burn-in keywords of :meth:`~sb3_adrqn.adrqn.policies.RecurrentQNetwork.q_values_sequence`."""
-
-    burn_in: int
-    burn_in_lengths: th.Tensor | None
+def huber_loss(current_q: th.Tensor, target_q: th.Tensor) -> th.Tensor:
+    """The per-step Huber (smooth L1) TD loss, SB3's DQN loss."""
+    return F.smooth_l1_loss(current_q, target_q, reduction="none")
 
 
-LOSSES = ("huber", "mse")
+def squared_loss(current_q: th.Tensor, target_q: th.Tensor) -> th.Tensor:
+    """The per-step squared TD error, the paper's loss."""
+    return F.mse_loss(current_q, target_q, reduction="none")
+
+
+#: The TD losses by the name ``loss`` takes, each per step (``[B, L]``: masked and weighted in ``train``).
+TD_LOSSES: dict[str, Callable[[th.Tensor, th.Tensor], th.Tensor]] = {"huber": huber_loss, "mse": squared_loss}
+LOSSES = tuple(TD_LOSSES)
 
 
 def paper_hyperparameters(total_timesteps: int) -> dict[str, Any]:
@@ -127,7 +136,8 @@ class ADRQN(DQN):
     :param replay_buffer_kwargs: Keyword arguments to pass to the replay buffer on creation.
     :param optimize_memory_usage: Accepted for SB3 compatibility and a no-op: the replay buffer always stores each
         observation once (the memory of SB3's optimized buffer), so the model keeps ``optimize_memory_usage=False``.
-    :param sequence_length: Length ``L`` of the training windows (10 in the paper)
+    :param sequence_length: Number ``L`` of trained steps per window (10 in the paper); the buffer adds the
+        ``burn_in`` steps before them and the next observation of the last one
     :param target_update_interval: Update the target network every ``target_update_interval`` environment steps
         (500 by default; the paper copies it every 10k steps).
     :param exploration_fraction: Fraction of the entire training period over which the exploration rate is reduced
@@ -326,35 +336,32 @@ class ADRQN(DQN):
             if self.replay_buffer_kwargs.get("alpha", self.priority_alpha) != self.priority_alpha:
                 raise ValueError("replay_buffer_kwargs['alpha'] contradicts priority_alpha")
             self.replay_buffer_kwargs = {**self.replay_buffer_kwargs, "alpha": self.priority_alpha}
-        window = self.burn_in + self.sequence_length  # the buffer samples burn-in and training steps together
-        n_envs = max(int(getattr(self, "n_envs", 1) or 1), 1)
-        if self.buffer_size // n_envs < window + 1:
-            raise ValueError(
-                f"The training window is longer than the buffer can hold per env: burn_in + sequence_length = "
-                f"{self.burn_in} + {self.sequence_length} = {window} steps plus the next observation need "
-                f"{window + 1} slots, but buffer_size // n_envs = {self.buffer_size} // {n_envs} = "
-                f"{self.buffer_size // n_envs}; use buffer_size >= {(window + 1) * n_envs}"
-            )
-        given = self.replay_buffer_kwargs.get("sequence_length", window)
-        if given != window:
-            raise ValueError(f"replay_buffer_kwargs['sequence_length']={given} contradicts burn_in + sequence_length={window}")
-        if self.replay_buffer_kwargs.get("store_lstm_states", self.stored_state) != self.stored_state:
-            raise ValueError("replay_buffer_kwargs['store_lstm_states'] contradicts stored_state")
-        if self.replay_buffer_kwargs.get("burn_in", self.burn_in) != self.burn_in:
-            raise ValueError("replay_buffer_kwargs['burn_in'] contradicts burn_in")
-        self.replay_buffer_kwargs = {
-            **self.replay_buffer_kwargs,
-            "sequence_length": window,
-            "store_lstm_states": self.stored_state,
-            "burn_in": self.burn_in,
-        }
+        # The buffer owns the window (burn-in, trained steps, next observation): it gets the model's settings.
+        kwargs = dict(self.replay_buffer_kwargs)
+        if "store_lstm_states" in kwargs:  # saved by an earlier version, whose buffer's window counted the burn-in
+            upgrade_saved_attributes(kwargs, self.burn_in)
+        for name, value in (
+            ("sequence_length", self.sequence_length),
+            ("stored_state", self.stored_state),
+            ("burn_in", self.burn_in),
+        ):
+            if kwargs.get(name, value) != value:
+                raise ValueError(f"replay_buffer_kwargs[{name!r}]={kwargs[name]!r} contradicts {name}={value!r}")
+            kwargs[name] = value
+        self.replay_buffer_kwargs = kwargs
         # SB3's OffPolicyAlgorithm knows ``n_steps`` too (for its NStepReplayBuffer) and would warn that it is ignored
-        # with our buffer: our n-step returns are computed inside the windows, in train().
+        # with our buffer: our n-step returns are computed inside the windows (n_step_targets). SB3 reads it in its
+        # _setup_model only, so it sees 1 there; the attribute is ours again right after.
         n_steps, self.n_steps = self.n_steps, 1
         try:
             super()._setup_model()
         finally:
             self.n_steps = n_steps
+        # The parts of the update that the options pick, chosen once (train() reads like the paper's update).
+        self._td_loss = TD_LOSSES[self.loss]
+        self._next_value = double_q_value if self.double_q else max_value
+        self._rescale, self._unrescale = (value_rescale, inverse_value_rescale) if self.value_rescaling else (_same, _same)
+        self._window_priorities = partial(host_priorities, eta=self.priority_eta) if self.prioritized else _no_priorities
 
     # -- acting --------------------------------------------------------------------------------------------------
     def predict(
@@ -482,8 +489,7 @@ class ADRQN(DQN):
             self.replay_buffer.truncate_last_trajectory()
         shape = (self.policy.n_lstm_layers, self.env.num_envs, self.policy.lstm_state_shape[1])
         if envs_reset or self._last_lstm_states is None or self._last_lstm_states[0].shape != shape:
-            zeros = np.zeros(shape, dtype=np.float32)
-            self._last_lstm_states = (zeros, zeros.copy())
+            self._last_lstm_states = self.policy.initial_state(self.env.num_envs)
         return result
 
     def save(self, path: Any, exclude: Iterable[str] | None = None, include: Iterable[str] | None = None) -> None:
@@ -559,10 +565,11 @@ class ADRQN(DQN):
             file.seek(max(file.seek(0, 2) - 128, 0))
             if buffer_file.is_buffer_file(head, file.read()):
                 meta, archive = buffer_file.read_meta(file, name)
-                self._check_replay_buffer(
-                    name, meta["buffer_class"], meta["observation_space"], meta["action_space"], meta_attributes(meta)
-                )
-                self.replay_buffer = buffer_file.restore_buffer(
+                attributes = meta_attributes(meta)
+                upgrade_saved_attributes(attributes, self.burn_in)  # a file of an earlier version: this one's names
+                described = meta["buffer_class"], meta["observation_space"], meta["action_space"]
+                self._check_replay_buffer(name, *described, attributes)
+                buffer = buffer_file.restore_buffer(
                     self._replay_buffer_classes()[meta["buffer_class"]],
                     meta,
                     archive,
@@ -571,6 +578,8 @@ class ADRQN(DQN):
                     self.device,
                     name,
                 )
+                upgrade_saved_attributes(vars(buffer), self.burn_in)
+                self.replay_buffer = buffer
                 return
             if not head.startswith(b"\x80"):
                 raise ValueError(
@@ -608,8 +617,8 @@ class ADRQN(DQN):
             ("observation_space", buffer_file.describe_space(self.observation_space), observation_space),
             ("action_space", buffer_file.describe_space(self.action_space), action_space),
             ("n_envs", self.n_envs, attributes.get("n_envs")),
-            ("sequence_length", self.burn_in + self.sequence_length, attributes.get("sequence_length")),
-            ("store_lstm_states", self.stored_state, attributes.get("store_lstm_states", False)),
+            ("sequence_length", self.sequence_length, attributes.get("sequence_length")),
+            ("stored_state", self.stored_state, attributes.get("stored_state")),
             ("burn_in", self.burn_in, attributes.get("burn_in")),
             ("prioritized", self.prioritized, prioritized),
         ):
@@ -644,17 +653,18 @@ class ADRQN(DQN):
         if not isinstance(loaded, RecurrentSequenceReplayBuffer):
             problems.append(f"it is a {type(loaded).__name__}, not a RecurrentSequenceReplayBuffer")
         else:
-            if "burn_in" not in vars(loaded):  # saved before buffers knew the burn-in: same data, sampled as now
-                loaded.burn_in = self.burn_in
-                if self.burn_in and isinstance(loaded, PrioritizedSequenceReplayBuffer):
-                    # Its priorities belonged to the old window starts, burn_in steps earlier: start them afresh.
-                    loaded.reset_priorities()
+            had_burn_in = "burn_in" in vars(loaded)
+            upgrade_saved_attributes(vars(loaded), self.burn_in)  # pickled by an earlier version: this one's names
+            if not had_burn_in and self.burn_in and isinstance(loaded, PrioritizedSequenceReplayBuffer):
+                # Saved before buffers knew the burn-in (same data, sampled as now), its priorities belonged to the
+                # old window starts, burn_in steps earlier: start them afresh.
+                loaded.reset_priorities()
             for what, mine, theirs in (
                 ("observation_space", self.observation_space, loaded.observation_space),
                 ("action_space", self.action_space, loaded.action_space),
                 ("n_envs", self.n_envs, loaded.n_envs),
-                ("sequence_length", self.burn_in + self.sequence_length, loaded.sequence_length),
-                ("store_lstm_states", self.stored_state, getattr(loaded, "store_lstm_states", False)),
+                ("sequence_length", self.sequence_length, loaded.sequence_length),
+                ("stored_state", self.stored_state, loaded.stored_state),
                 ("burn_in", self.burn_in, loaded.burn_in),
                 ("prioritized", self.prioritized, isinstance(loaded, PrioritizedSequenceReplayBuffer)),
             ):
@@ -666,6 +676,53 @@ class ADRQN(DQN):
 
     # -- learning ------------------------------------------------------------------------------------------------
     def train(self, gradient_steps: int, batch_size: int = 32) -> None:
+        if not self._ready_to_train(batch_size):
+            return
+        self.policy.set_training_mode(True)
+        self._update_learning_rate(self.policy.optimizer)
+        sample_kwargs = self._sample_kwargs()
+        losses, q_means = [], []
+        for _ in range(gradient_steps):
+            batch = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env, **sample_kwargs)
+            # Unroll from the window's start state: the burn-in without gradient, then Q(h_t, ·) for the L trained
+            # steps (and the next observations, from which double Q picks the next actions).
+            online_q = self.q_net.q_values_batch(batch, include_next=self.double_q)
+            with th.no_grad():
+                target_q = self._td_target(batch, online_q)
+            current_q = online_q[:, : self.sequence_length].gather(2, batch.actions.unsqueeze(-1)).squeeze(-1)
+            # Masked TD loss over the real steps, weighted per window (importance sampling; ones for uniform replay).
+            n_valid = batch.mask.sum().clamp(min=1.0)
+            loss = (self._td_loss(current_q, target_q) * batch.mask * batch.weights[:, None]).sum() / n_valid
+
+            self.policy.optimizer.zero_grad()
+            loss.backward()
+            th.nn.utils.clip_grad_norm_(self.policy.parameters(), self.max_grad_norm)
+            priorities = self._window_priorities(current_q.detach() - target_q, batch.mask)
+            with deferred_sigint():  # an update is applied whole (weights, priorities, count) or not at all
+                self.policy.optimizer.step()
+                self.replay_buffer.update_priorities(batch.indices, priorities)  # a no-op for uniform replay
+                self._n_updates += 1
+            losses.append(loss.detach())
+            q_means.append((current_q.detach() * batch.mask).sum() / n_valid)
+        self._record_train_stats(losses, q_means)
+
+    def _td_target(self, batch: SequenceBatch, online_q: th.Tensor) -> th.Tensor:
+        """
+        The TD targets ``[B, L]`` of a batch's trained steps (call without gradient): ``h(Σ_{k<m} γ^k r_{t+k} +
+        γ^m (1 - terminal) h⁻¹(V_{t+m}))`` over ``m`` up to ``n_steps`` real steps (:func:`n_step_targets`), where
+        ``V_{t+m}`` is the target net's value of the observation ``o_{t+m}`` (its max, or the value of the online net's
+        choice with double Q) and ``h`` the value rescaling (the identity without it).
+
+        :param batch: The sampled windows.
+        :param online_q: The online net's Q-values of the batch (``[B, L + 1, n_actions]`` with double Q).
+        """
+        # Q(h_{t+1}, ·; θ⁻) for t = 0..L-1: the target net along the window, one step further than the trained steps.
+        target_next = self.q_net_target.q_values_batch(batch)[:, 1:]
+        next_q = self._unrescale(self._next_value(target_next, online_q))
+        return self._rescale(n_step_targets(batch.rewards, batch.dones, batch.mask, next_q, self.gamma, self.n_steps))
+
+    def _ready_to_train(self, batch_size: int) -> bool:
+        """Whether the buffer holds enough to learn from (logged once if not; a warning once if it is still small)."""
         stored = self.replay_buffer.size() * self.replay_buffer.n_envs
         # A model resumed without its replay buffer is past learning_starts with an empty one: wait until it holds as
         # many transitions as a fresh run would have (never the case otherwise: a run stores every step it counts).
@@ -677,79 +734,24 @@ class ADRQN(DQN):
                     f"until it holds {needed} (learning_starts)"
                 )
                 self._logged_waiting = True
-            return
+            return False
         if stored < batch_size and not self._warned_small_buffer:
             warnings.warn(
                 f"Only {stored} transitions are stored for batches of {batch_size} windows: windows are sampled "
                 "with replacement until the buffer fills up (raise learning_starts to avoid repeats)."
             )
             self._warned_small_buffer = True
-        self.policy.set_training_mode(True)
-        self._update_learning_rate(self.policy.optimizer)
-        losses, q_means = [], []
-        length, burn_in = self.sequence_length, self.burn_in
-        sample_kwargs = {}
-        if self.prioritized:  # β anneals linearly from priority_beta to 1 over training
-            beta = LinearSchedule(self.priority_beta, 1.0, 1.0)(self._current_progress_remaining)
-            sample_kwargs["beta"] = beta
-            self.logger.record("train/priority_beta", beta)
-        for _ in range(gradient_steps):
-            data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env, **sample_kwargs)
-            # Steps burn_in .. burn_in + L - 1 are trained; the burn-in steps only warm up the state (those before the
-            # episode start are front padding, skipped: data.burn_in_lengths).
-            actions, rewards, dones, mask = (x[:, burn_in:] for x in (data.actions, data.rewards, data.dones, data.mask))
-            n_valid = mask.sum().clamp(min=1.0)
-            start_state = data.lstm_states if self.stored_state else None  # None: the paper's zero state
-            burn = _BurnIn(burn_in=burn_in, burn_in_lengths=data.burn_in_lengths)
-            if self.double_q:
-                # One online pass over all L + 1 observations serves both the current Q-values (steps 0..L-1, with
-                # gradient) and the choice of the next actions (steps 1..L, detached).
-                online_q = self.q_net.q_values_sequence(data.observations, start_state, **burn)
-                current_q, next_actions = online_q[:, :length], online_q[:, 1:].detach().argmax(dim=2, keepdim=True)
-            else:
-                # The online net needs only the first L observations (the LSTM is causal).
-                current_obs = slice_time(data.observations, 0, burn_in + length)
-                current_q = self.q_net.q_values_sequence(current_obs, start_state, **burn)
-            with th.no_grad():
-                # Q(h_t, a_t, o_{t+1}, ·; θ⁻) for t = 0..L-1: the target net over all L + 1 observations.
-                target_all = self.q_net_target.q_values_sequence(data.observations, start_state, **burn)[:, 1:]
-                if self.double_q:
-                    next_q = th.gather(target_all, dim=2, index=next_actions).squeeze(-1)
-                else:
-                    next_q = target_all.max(dim=2).values
-                if self.value_rescaling:
-                    next_q = inverse_value_rescale(next_q)
-                target_q = n_step_targets(rewards, dones, mask, next_q, self.gamma, self.n_steps)
-                if self.value_rescaling:
-                    target_q = value_rescale(target_q)
-            current_q = th.gather(current_q, dim=2, index=actions.unsqueeze(-1)).squeeze(-1)
-            if self.loss == "huber":
-                per_step = F.smooth_l1_loss(current_q, target_q, reduction="none")
-            else:
-                per_step = F.mse_loss(current_q, target_q, reduction="none")
-            if self.prioritized:
-                # Every window has at least its first trained step, so the buffer's weights (normalised over the
-                # batch) apply as they are.
-                assert data.weights is not None and data.indices is not None
-                loss = (per_step * mask * data.weights[:, None]).sum() / n_valid
-            else:
-                loss = (per_step * mask).sum() / n_valid
+        return True
 
-            self.policy.optimizer.zero_grad()
-            loss.backward()
-            th.nn.utils.clip_grad_norm_(self.policy.parameters(), self.max_grad_norm)
-            if self.prioritized:
-                # The next sample depends on these priorities: one host copy per update is inherent here.
-                priorities = sequence_priorities(current_q.detach() - target_q, mask, self.priority_eta).cpu().numpy()
-            with deferred_sigint():  # an update is applied whole (weights, priorities, count) or not at all
-                self.policy.optimizer.step()
-                if self.prioritized:  # a PrioritizedSequenceReplayBuffer (checked in _setup_model)
-                    assert data.indices is not None  # asserted with the weights above
-                    cast(PrioritizedSequenceReplayBuffer, self.replay_buffer).update_priorities(data.indices, priorities)
-                self._n_updates += 1
-            losses.append(loss.detach())
-            q_means.append((current_q.detach() * mask).sum() / n_valid)
+    def _sample_kwargs(self) -> dict[str, float]:
+        """The buffer's ``sample`` keywords: prioritised replay's ``β``, annealed linearly from ``priority_beta`` to 1."""
+        if not self.prioritized:
+            return {}
+        beta = LinearSchedule(self.priority_beta, 1.0, 1.0)(self._current_progress_remaining)
+        self.logger.record("train/priority_beta", beta)
+        return {"beta": beta}
 
+    def _record_train_stats(self, losses: list[th.Tensor], q_means: list[th.Tensor]) -> None:
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         if losses:
             # One host sync per call, not per gradient step.
@@ -784,6 +786,12 @@ class ADRQN(DQN):
             "_warned_small_buffer",
             "_logged_waiting",
             "_steps",
+            # The parts of the update chosen from the options (_setup_model picks them again at load).
+            "_td_loss",
+            "_next_value",
+            "_rescale",
+            "_unrescale",
+            "_window_priorities",
         ]
 
 
@@ -816,6 +824,40 @@ def _file_path(path: Any, suffix: str) -> Path | None:
         target = Path(f"{target}_2")
     target.parent.mkdir(parents=True, exist_ok=True)
     return target
+
+
+def max_value(target_next: th.Tensor, online_q: th.Tensor) -> th.Tensor:
+    """The value of the next observation, ``max_a Q(h_{t+1}, a; θ⁻)`` (the paper's), ``[B, L]``."""
+    return target_next.max(dim=2).values
+
+
+def double_q_value(target_next: th.Tensor, online_q: th.Tensor) -> th.Tensor:
+    """
+    Double Q-learning's value of the next observation, ``Q(h_{t+1}, argmax_a Q(h_{t+1}, a; θ); θ⁻)``, ``[B, L]``.
+
+    :param target_next: The target net's Q-values of the next observations, ``[B, L, n_actions]``.
+    :param online_q: The online net's Q-values over the window and its next observation, ``[B, L + 1, n_actions]``.
+    """
+    next_actions = online_q[:, 1:].detach().argmax(dim=2, keepdim=True)
+    return th.gather(target_next, dim=2, index=next_actions).squeeze(-1)
+
+
+def _same(x: th.Tensor) -> th.Tensor:
+    """No value rescaling: the network learns ``Q`` itself."""
+    return x
+
+
+def host_priorities(td_errors: th.Tensor, mask: th.Tensor, eta: float) -> np.ndarray:
+    """
+    :func:`sequence_priorities` on the host, for the buffer's ``update_priorities``: the next sample depends on them,
+    so one host copy per update is inherent to prioritised replay.
+    """
+    return sequence_priorities(td_errors, mask, eta).cpu().numpy()
+
+
+def _no_priorities(td_errors: th.Tensor, mask: th.Tensor) -> None:
+    """Uniform replay keeps no priorities (its buffer's ``update_priorities`` is a no-op)."""
+    return None
 
 
 def sequence_priorities(td_errors: th.Tensor, mask: th.Tensor, eta: float) -> th.Tensor:
