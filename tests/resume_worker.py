@@ -31,6 +31,7 @@ KWARGS = dict(
     target_update_interval=100,
     batch_size=8,
     train_freq=4,
+    gradient_steps=1,
     exploration_fraction=0.5,
     seed=3,
     device="cpu",

@@ -19,7 +19,7 @@ from sb3_adrqn.envs import make_flicker_env
 from sb3_adrqn.wrappers import FlickerObservation, PrevActionWrapper
 
 SMALL = dict(lstm_hidden_size=16, action_embedding_dim=8)
-FAST = dict(learning_starts=50, buffer_size=2000, target_update_interval=100, batch_size=8, train_freq=2)
+FAST = dict(learning_starts=50, buffer_size=2000, target_update_interval=100, batch_size=8, gradient_steps=1, train_freq=2)
 
 
 def image_env(n_envs=1, seed=0):
@@ -207,6 +207,7 @@ def test_class_defaults_serve_small_pomdps():
     assert (model.policy.lstm_hidden_size, model.policy.action_embedding_dim) == (64, 16)
     assert model.learning_rate == 1e-3 and model.buffer_size == 50_000 and model.learning_starts == 1_000
     assert model.tau == 1.0 and model.target_update_interval == 500 and not model.double_q and model.n_steps == 1
+    assert model.train_freq.frequency == 4 and model.gradient_steps == 1 and model.batch_size == 32
     assert model.exploration_fraction == 0.2 and model.exploration_final_eps == 0.02
 
 
@@ -446,3 +447,18 @@ def test_value_rescaling_trains_and_is_saved(tmp_path):
     assert model.logger.name_to_value["train/q_values"] < 5.0  # h(Q) stays small while Q is a return of steps
     model.save(tmp_path / "m.zip")
     assert ADRQN.load(tmp_path / "m.zip").value_rescaling is True
+
+
+def test_the_cli_vector_defaults_are_the_class_defaults():
+    """``sb3-adrqn train`` on a vector env (the README's main job) trains with the library defaults, spelled out."""
+    import inspect
+
+    from sb3_adrqn.adrqn.policies import VECTOR_SIZES
+    from sb3_adrqn.experiments import VECTOR_DEFAULTS
+
+    defaults = {k: p.default for k, p in inspect.signature(ADRQN.__init__).parameters.items()}
+    for key, value in VECTOR_DEFAULTS.items():
+        if key == "policy_kwargs":
+            assert value == dict(VECTOR_SIZES)
+        else:
+            assert defaults[key] == value, key

@@ -22,7 +22,15 @@ from sb3_adrqn.envs import make_flicker_env
 from sb3_adrqn.experiments import latest_checkpoint
 
 SMALL = dict(lstm_hidden_size=8, action_embedding_dim=4)
-FAST = dict(learning_starts=50, buffer_size=1000, target_update_interval=100, batch_size=8, train_freq=4, device="cpu")
+FAST = dict(
+    learning_starts=50,
+    buffer_size=1000,
+    target_update_interval=100,
+    batch_size=8,
+    gradient_steps=1,
+    train_freq=4,
+    device="cpu",
+)
 CRASH_WORKER = Path(__file__).with_name("crash_worker.py")
 
 

@@ -61,6 +61,7 @@ def make_model():
         buffer_size=4000,
         batch_size=4,
         train_freq=3,
+        gradient_steps=1,
         sequence_length=4,
         target_update_interval=7,
         learning_rate=0.0,

@@ -18,6 +18,7 @@ COMMON = dict(
     batch_size=32,
     buffer_size=10_000,
     train_freq=1,
+    gradient_steps=1,
     target_update_interval=250,
     exploration_fraction=0.5,
     exploration_final_eps=0.05,

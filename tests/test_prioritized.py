@@ -13,7 +13,7 @@ from sb3_adrqn.common.sum_tree import SumTree
 from sb3_adrqn.envs import make_flicker_env
 
 SMALL = dict(lstm_hidden_size=16, action_embedding_dim=8)
-FAST = dict(learning_starts=50, buffer_size=2000, target_update_interval=100, batch_size=8, train_freq=2)
+FAST = dict(learning_starts=50, buffer_size=2000, target_update_interval=100, batch_size=8, gradient_steps=1, train_freq=2)
 
 
 def test_sum_tree_sums_and_proportional_search():

@@ -10,7 +10,7 @@ from sb3_adrqn import ADRQN
 from sb3_adrqn.envs import make_flicker_env
 
 SMALL = dict(lstm_hidden_size=16, action_embedding_dim=8)
-FAST = dict(learning_starts=50, buffer_size=2000, target_update_interval=100, batch_size=8, train_freq=2)
+FAST = dict(learning_starts=50, buffer_size=2000, target_update_interval=100, batch_size=8, gradient_steps=1, train_freq=2)
 
 
 class Recorder(BaseCallback):
@@ -103,7 +103,7 @@ def test_truncated_or_corrupted_zip(tmp_path):
 
 def test_batch_larger_than_the_stored_windows_warns_and_trains():
     env = make_flicker_env("CartPole-v1", seed=0)
-    model = ADRQN("MlpLstmPolicy", env, policy_kwargs=SMALL, learning_starts=5, batch_size=64, train_freq=1)
+    model = ADRQN("MlpLstmPolicy", env, policy_kwargs=SMALL, learning_starts=5, batch_size=64, train_freq=1, gradient_steps=1)
     with pytest.warns(UserWarning, match="sampled with replacement"):
         model.learn(20)
     assert model._n_updates > 0

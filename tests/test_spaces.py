@@ -16,7 +16,15 @@ from sb3_adrqn.common.torch_layers import PaperCNN
 from sb3_adrqn.wrappers import PrevActionWrapper
 
 SMALL = dict(lstm_hidden_size=16, action_embedding_dim=8)
-FAST = dict(learning_starts=50, buffer_size=1000, batch_size=8, train_freq=4, target_update_interval=100, sequence_length=4)
+FAST = dict(
+    learning_starts=50,
+    buffer_size=1000,
+    batch_size=8,
+    gradient_steps=1,
+    train_freq=4,
+    target_update_interval=100,
+    sequence_length=4,
+)
 BOX = spaces.Box(-1.0, 1.0, (3,), dtype=np.float32)
 SMALL_CONVS = [(8, 2, 1), (8, 2, 1)]  # fit MiniGrid's 7x7 frames
 
