@@ -33,6 +33,9 @@ atari:
   policy_kwargs: "dict(optimizer_class=th.optim.Adadelta, optimizer_kwargs=dict(rho=0.95))"
 
 # CartPole without the velocity entries (the Zoo's CartPoleNoVel-v1): needs memory to balance.
+# The class defaults with the update in phases (128 updates of 64 windows every 256 steps, the target copied once
+# per phase, like the Zoo's tuned DQN CartPole entries): final 366 +- 92 over 5 seeds at 50k steps against 130 +- 47
+# (3 seeds) with the class defaults' schedule (docs/results.md, "Why library-default ADRQN peaks and falls back").
 CartPoleNoVel-v1:
   env_wrapper:
     - sb3_adrqn.wrappers.PrevActionWrapper
@@ -41,11 +44,11 @@ CartPoleNoVel-v1:
   learning_rate: !!float 1e-3
   buffer_size: 50000
   learning_starts: 1000
-  batch_size: 32
+  batch_size: 64
   gamma: 0.99
-  train_freq: 4
-  gradient_steps: 1
-  target_update_interval: 500
+  train_freq: 256
+  gradient_steps: 128
+  target_update_interval: 256
   exploration_fraction: 0.2
   exploration_final_eps: 0.02
   sequence_length: 10
