@@ -25,7 +25,9 @@ ZOO_REGISTERED_IDS = ("CartPoleNoVel-v1",)
 def sample_adrqn_params(trial: Any, n_actions: int, n_envs: int, additional_args: dict[str, Any]) -> dict[str, Any]:
     """
     Optuna sampler for ADRQN/DRQN/DDRQN: learning rate, buffer size, sequence length, LSTM size, exploration,
-    target update interval and train frequency (plus batch size and γ).
+    target update interval and train frequency (plus batch size and γ), with one gradient step per ``train_freq`` steps
+    (a config's own ``gradient_steps``, e.g. the phase schedule of the ``CartPoleNoVel-v1`` entry, would otherwise
+    multiply the sampled frequency).
 
     :return: Keyword arguments for the algorithm.
     """
@@ -47,6 +49,7 @@ def sample_adrqn_params(trial: Any, n_actions: int, n_envs: int, additional_args
         sequence_length=sequence_length,
         batch_size=batch_size,
         train_freq=train_freq,
+        gradient_steps=1,  # one update per train_freq steps: the sampled train_freq sets the replay ratio alone
         target_update_interval=target_update_interval,
         exploration_fraction=exploration_fraction,
         exploration_final_eps=exploration_final_eps,

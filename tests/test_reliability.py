@@ -1,5 +1,6 @@
 import os
 import signal
+import time
 
 import numpy as np
 import pytest
@@ -71,6 +72,10 @@ def test_sigint_during_add_is_deferred_until_the_step_is_written():
     buffer._write = write_and_interrupt
     with pytest.raises(KeyboardInterrupt):
         buffer.add(obs, obs, np.array([1]), np.array([1.0]), np.array([False]), [{}])
+        # With other threads in the process (a loaded full test run) the signal may reach Python's handler a few
+        # bytecodes after the write: give it the time to, still inside this block.
+        for _ in range(200):
+            time.sleep(0.005)
     assert buffer.size() == 1 and buffer.actions[0, 0] == 1  # the whole step landed, then the interrupt
 
 

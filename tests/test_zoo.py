@@ -160,6 +160,27 @@ def test_optimize_two_trials(tmp_path):
     assert {"learning_rate", "sequence_length", "lstm_hidden_size", "buffer_size"} <= set(study.trials[0].params)
 
 
+def test_sampler_owns_the_replay_ratio():
+    import optuna
+
+    from sb3_adrqn.zoo import sample_adrqn_params
+
+    params = dict(
+        one_minus_gamma=0.01,
+        learning_rate=1e-3,
+        buffer_size=50_000,
+        sequence_length=10,
+        lstm_hidden_size=64,
+        batch_size=32,
+        train_freq=4,
+        target_update_interval=500,
+        exploration_fraction=0.2,
+        exploration_final_eps=0.02,
+    )
+    sampled = sample_adrqn_params(optuna.trial.FixedTrial(params), 2, 1, {})
+    assert sampled["train_freq"] == 4 and sampled["gradient_steps"] == 1
+
+
 def test_usage_error():
     argv = list(sys.argv)
     assert main([]) == 2
