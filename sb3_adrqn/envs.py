@@ -13,7 +13,7 @@ from stable_baselines3.common.atari_wrappers import AtariWrapper
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import VecEnv
 
-from sb3_adrqn.wrappers import FlickerObservation, PrevActionWrapper, check_flicker_prob
+from sb3_adrqn.wrappers import BinaryToImage, FlickerObservation, PrevActionWrapper, check_flicker_prob
 
 
 def register_atari() -> None:
@@ -286,3 +286,56 @@ class TMaze(gym.Env):
         generator.bit_generator.state = rng_state
         self._np_random = generator
         self.position, self.cue, self.steps = int(state["position"]), int(state["cue"]), int(state["steps"])
+
+
+def env_kind(env_id: str) -> str:
+    """``"atari"``, ``"minatar"`` or ``"vector"``."""
+    from sb3_adrqn.registration import register_envs
+
+    register_envs()
+    if env_id.startswith("MinAtar/"):
+        return "minatar"
+    if "NoFrameskip" in env_id or env_id.startswith("ALE/"):
+        return "atari"
+    return "vector"
+
+
+def make_env(
+    env_id: str,
+    n_envs: int = 1,
+    flicker: float = 0.5,
+    seed: int | None = None,
+    prev_action: bool = True,
+    training: bool = True,
+    prev_reward: bool = False,
+    **vec_env_kwargs: Any,
+) -> VecEnv:
+    """The flickering POMDP for ``env_id``: Atari through the paper's pipeline (rewards clipped only when
+    ``training``), MinAtar through ``BinaryToImage``, anything else through the flicker wrapper alone.
+    ``prev_reward`` adds the previous reward beside the previous action."""
+    kind = env_kind(env_id)
+    if kind == "atari":
+        return make_flicker_atari_env(
+            env_id,
+            n_envs=n_envs,
+            flicker_prob=flicker,
+            seed=seed,
+            prev_action=prev_action,
+            clip_reward=training,
+            prev_reward=prev_reward,
+            **vec_env_kwargs,
+        )
+    if kind == "minatar":
+        inner = pomdp_wrapper(flicker, prev_action, prev_reward=prev_reward)
+        return make_vec_env(
+            env_id, n_envs=n_envs, seed=seed, wrapper_class=lambda e: inner(BinaryToImage(e)), **vec_env_kwargs
+        )
+    return make_flicker_env(
+        env_id,
+        n_envs=n_envs,
+        flicker_prob=flicker,
+        seed=seed,
+        prev_action=prev_action,
+        prev_reward=prev_reward,
+        **vec_env_kwargs,
+    )

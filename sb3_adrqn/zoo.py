@@ -15,7 +15,7 @@ from typing import Any
 
 import gymnasium as gym
 
-from sb3_adrqn.experiments import ALGOS
+from sb3_adrqn.adrqn import ALGOS
 from sb3_adrqn.registration import make_cartpole_no_velocity, register_envs
 
 #: Ids that ``rl_zoo3.import_envs`` registers unconditionally and ``sb3_adrqn`` too (with the same semantics).

@@ -195,7 +195,7 @@ def test_resume_trims_monitor_rows_by_time_without_an_env_snapshot(tmp_path):
     from stable_baselines3.common.monitor import Monitor
     from stable_baselines3.common.vec_env import DummyVecEnv
 
-    from sb3_adrqn.experiments import _monitor_episode_counts, _resume_monitor_logs
+    from sb3_adrqn.experiments.runs import _monitor_episode_counts, _resume_monitor_logs
 
     (tmp_path / "0.monitor.csv").write_text('#{"t_start": 100.0, "env_id": "x"}\nr,l,t\n1,10,1.0\n2,20,2.0\n3,30,3.0\n')
     venv = DummyVecEnv([lambda: Monitor(gym.make("CartPole-v1"))])
@@ -215,7 +215,7 @@ def test_resume_writes_a_header_for_a_missing_monitor_log(tmp_path):
     from stable_baselines3.common.monitor import Monitor
     from stable_baselines3.common.vec_env import DummyVecEnv
 
-    from sb3_adrqn.experiments import _resume_monitor_logs
+    from sb3_adrqn.experiments.runs import _resume_monitor_logs
 
     path = tmp_path / "0.monitor.csv"
     venv = DummyVecEnv([lambda: Monitor(gym.make("CartPole-v1"), str(path), override_existing=False)])

@@ -177,6 +177,7 @@ def test_plots_read_on_their_own(trained_run, tmp_path, monkeypatch):
     figures = []
     monkeypatch.setattr(matplotlib.figure.Figure, "savefig", lambda self, *a, **k: figures.append(self))
     from sb3_adrqn import experiments
+    from sb3_adrqn.experiments import reports
 
     experiments.compare([trained_run], output=tmp_path / "cmp")
     (figure,) = figures
@@ -185,7 +186,7 @@ def test_plots_read_on_their_own(trained_run, tmp_path, monkeypatch):
     assert "training episodes (ε-greedy)" in bottom.get_title()
     assert [t.get_text() for t in bottom.get_legend().get_texts()] == ["ADRQN: 1 seed"]
     assert "train with --eval-freq" in top.texts[0].get_text()  # this run has no periodic evaluations
-    first_episode_end = experiments._training_curve(trained_run)[0][0]
+    first_episode_end = reports._training_curve(trained_run)[0][0]
     assert bottom.lines[0].get_xdata()[0] == first_episode_end
     figures.clear()
     experiments.generalize(trained_run / "model.zip", probs="0,1", episodes=2, output=tmp_path / "gen")
