@@ -70,12 +70,18 @@ def test_sigint_during_add_is_deferred_until_the_step_is_written():
         original(*args)
 
     buffer._write = write_and_interrupt
-    with pytest.raises(KeyboardInterrupt):
-        buffer.add(obs, obs, np.array([1]), np.array([1.0]), np.array([False]), [{}])
-        # With other threads in the process (a loaded full test run) the signal may reach Python's handler a few
-        # bytecodes after the write: give it the time to, still inside this block.
-        for _ in range(200):
-            time.sleep(0.005)
+    # Python's own Ctrl-C handler, whatever an earlier test of the session left (an ignored SIGINT is never deferred:
+    # the deferral only wraps a callable handler).
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            buffer.add(obs, obs, np.array([1]), np.array([1.0]), np.array([False]), [{}])
+            # With other threads in the process the signal may reach Python's handler a few bytecodes after the
+            # write: give it the time to, still inside this block.
+            for _ in range(200):
+                time.sleep(0.005)
+    finally:
+        signal.signal(signal.SIGINT, previous)
     assert buffer.size() == 1 and buffer.actions[0, 0] == 1  # the whole step landed, then the interrupt
 
 
