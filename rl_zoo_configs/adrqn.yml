@@ -34,7 +34,7 @@ atari:
 
 # CartPole without the velocity entries (the Zoo's CartPoleNoVel-v1): needs memory to balance.
 # The class defaults with the update in phases (128 updates of 64 windows every 256 steps, the target copied once
-# per phase, like the Zoo's tuned DQN CartPole entries): final 366 +- 92 over 5 seeds at 50k steps against 130 +- 47
+# per phase, like the Zoo's tuned DQN CartPole entries): final 366 +- 92 over 5 seeds at 50k steps against 102 +- 39
 # (3 seeds) with the class defaults' schedule (docs/results.md, "Why library-default ADRQN peaks and falls back").
 CartPoleNoVel-v1:
   env_wrapper:
