@@ -31,11 +31,11 @@ import torch as th  # noqa: E402
 from stable_baselines3.common.callbacks import BaseCallback  # noqa: E402
 from stable_baselines3.common.env_util import make_vec_env  # noqa: E402
 from stable_baselines3.common.evaluation import evaluate_policy  # noqa: E402
-from stable_baselines3.common.utils import LinearSchedule  # noqa: E402
 
 import sb3_adrqn  # noqa: E402,F401  (registers the ids)
 from sb3_adrqn import ADRQN, paper_hyperparameters  # noqa: E402
 from sb3_adrqn.experiments import VECTOR_DEFAULTS  # noqa: E402
+from sb3_adrqn.suite import zoo_schedule  # noqa: E402
 from sb3_adrqn.wrappers import PrevActionWrapper  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results" / "defaults_study.jsonl"
@@ -227,9 +227,7 @@ def main() -> None:
         base = paper_hyperparameters(args.timesteps)
     kwargs = {**base, **extra}
     if isinstance(kwargs.get("learning_rate"), str):  # "lin_1e-3": the RL Zoo's linear schedule to 0
-        kind, start = kwargs["learning_rate"].split("_")
-        assert kind == "lin", f"unknown learning-rate schedule {kwargs['learning_rate']!r}"
-        kwargs["learning_rate"] = LinearSchedule(float(start), 0.0, 1.0)
+        kwargs["learning_rate"] = zoo_schedule(kwargs["learning_rate"])
     if "policy_kwargs" in base and "policy_kwargs" in extra:
         kwargs["policy_kwargs"] = {**base["policy_kwargs"], **extra["policy_kwargs"]}
     args.results.parent.mkdir(parents=True, exist_ok=True)

@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from sb3_adrqn.suite import Job, run_jobs
+from sb3_adrqn.suite import Job, run_jobs, zoo_schedule
 
 RESULTS = Path(__file__).resolve().parent / "results" / "defaults_sweep.jsonl"
 ENVS = ("CartPoleNoVel-v1", "FlickerCartPole-v1")
@@ -80,7 +80,6 @@ def run_one(env_id: str, seed: int, name: str, kwargs: dict[str, Any], timesteps
     """One run: train with the candidate's settings, greedy evaluations along the way; returns the row."""
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.env_util import make_vec_env
-    from stable_baselines3.common.utils import LinearSchedule
 
     import sb3_adrqn  # noqa: F401  (registers the ids)
     from sb3_adrqn import ADRQN
@@ -88,9 +87,7 @@ def run_one(env_id: str, seed: int, name: str, kwargs: dict[str, Any], timesteps
 
     settings = dict(kwargs)
     if isinstance(settings.get("learning_rate"), str):
-        kind, start = settings["learning_rate"].split("_")
-        assert kind == "lin", f"unknown learning-rate schedule {settings['learning_rate']!r}"
-        settings["learning_rate"] = LinearSchedule(float(start), 0.0, 1.0)
+        settings["learning_rate"] = zoo_schedule(settings["learning_rate"])
     env = make_vec_env(env_id, n_envs=1, seed=seed, wrapper_class=PrevActionWrapper)
     model = ADRQN("MlpLstmPolicy", env, seed=seed, device="cpu", **settings)
     curve: list[float] = []

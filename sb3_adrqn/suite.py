@@ -355,6 +355,21 @@ ALGOS: dict[str, Algo] = {
 IMPROVEMENT_PAIRS = (("adrqn", "drqn"), ("adrqn", "rppo"), ("adrqn", "rppo_zoo"))
 
 
+def zoo_schedule(value: str) -> Any:
+    """
+    The RL Zoo's schedule strings: ``"lin_<x>"`` is a linear schedule from ``x`` (at the start) to 0.
+
+    :param value: The string, e.g. ``"lin_1e-3"``.
+    :return: A schedule of the progress remaining (SB3's ``LinearSchedule``).
+    """
+    from stable_baselines3.common.utils import LinearSchedule
+
+    schedule, _, start = value.partition("_")
+    if schedule != "lin":
+        raise ValueError(f"Unknown schedule {value!r}")
+    return LinearSchedule(float(start), 0.0, 1.0)
+
+
 def zoo_hyperparams(entry: tuple[str, str] = ZOO_ENTRY) -> tuple[dict[str, Any], int, dict[str, Any] | None]:
     """
     An RL Zoo entry read from the ``hyperparams/`` YAML files that rl_zoo3 ships, converted as the Zoo's
@@ -367,7 +382,6 @@ def zoo_hyperparams(entry: tuple[str, str] = ZOO_ENTRY) -> tuple[dict[str, Any],
     """
     import torch as th
     import yaml
-    from stable_baselines3.common.utils import LinearSchedule
 
     spec = importlib.util.find_spec("rl_zoo3")
     if spec is None or not spec.submodule_search_locations:
@@ -389,10 +403,7 @@ def zoo_hyperparams(entry: tuple[str, str] = ZOO_ENTRY) -> tuple[dict[str, Any],
             normalize_kwargs["gamma"] = hyperparams["gamma"]
     for key in ("learning_rate", "clip_range", "clip_range_vf"):
         if isinstance(hyperparams.get(key), str):
-            schedule, value = hyperparams[key].split("_")
-            if schedule != "lin":
-                raise ValueError(f"Unknown schedule {hyperparams[key]!r}")
-            hyperparams[key] = LinearSchedule(float(value), 0.0, 1.0)
+            hyperparams[key] = zoo_schedule(hyperparams[key])
     if isinstance(hyperparams.get("policy_kwargs"), str):
         hyperparams["policy_kwargs"] = eval(hyperparams["policy_kwargs"], {"nn": th.nn, "th": th, "dict": dict})
     return hyperparams, n_envs, normalize_kwargs
