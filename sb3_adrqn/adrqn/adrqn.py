@@ -602,6 +602,16 @@ class ADRQN(DQN):
             classes.append(self.replay_buffer_class)
         return {buffer_file.class_name(cls): cls for cls in classes}
 
+    def _buffer_layout(self) -> dict[str, Any]:
+        """The settings a replay buffer must share with this model to be loaded into it, by attribute name."""
+        return dict(
+            n_envs=self.n_envs,
+            sequence_length=self.sequence_length,
+            stored_state=self.stored_state,
+            burn_in=self.burn_in,
+            prioritized=self.prioritized,
+        )
+
     def _check_replay_buffer(
         self, name: str, class_name: str, observation_space: Any, action_space: Any, attributes: dict[str, Any]
     ) -> None:
@@ -611,24 +621,18 @@ class ADRQN(DQN):
             raise ValueError(
                 f"The replay buffer in {name} does not match this model: it is a {class_name}, not one of {', '.join(classes)}"
             )
-        prioritized = issubclass(classes[class_name], PrioritizedSequenceReplayBuffer)
         problems = []
         for what, mine, theirs in (
             ("observation_space", buffer_file.describe_space(self.observation_space), observation_space),
             ("action_space", buffer_file.describe_space(self.action_space), action_space),
-            ("n_envs", self.n_envs, attributes.get("n_envs")),
-            ("sequence_length", self.sequence_length, attributes.get("sequence_length")),
-            ("stored_state", self.stored_state, attributes.get("stored_state")),
-            ("burn_in", self.burn_in, attributes.get("burn_in")),
-            ("prioritized", self.prioritized, prioritized),
         ):
-            if mine != theirs:
-                if isinstance(mine, dict):  # a space: show it, not its description
-                    mine = getattr(self, what)
-                problems.append(
-                    f"{what} is {_space_text(theirs) if isinstance(theirs, dict) else theirs} in the file "
-                    f"but {mine} in this model"
-                )
+            if mine != theirs:  # show this model's space, not its description
+                shown = _space_text(theirs) if isinstance(theirs, dict) else theirs
+                problems.append(f"{what} is {shown} in the file but {getattr(self, what)} in this model")
+        layout = self._buffer_layout()
+        saved = {key: attributes.get(key) for key in layout}
+        saved["prioritized"] = issubclass(classes[class_name], PrioritizedSequenceReplayBuffer)
+        problems += _layout_mismatches(layout, saved)
         if problems:
             raise ValueError(f"The replay buffer in {name} does not match this model: " + "; ".join(problems))
 
@@ -662,14 +666,13 @@ class ADRQN(DQN):
             for what, mine, theirs in (
                 ("observation_space", self.observation_space, loaded.observation_space),
                 ("action_space", self.action_space, loaded.action_space),
-                ("n_envs", self.n_envs, loaded.n_envs),
-                ("sequence_length", self.sequence_length, loaded.sequence_length),
-                ("stored_state", self.stored_state, loaded.stored_state),
-                ("burn_in", self.burn_in, loaded.burn_in),
-                ("prioritized", self.prioritized, isinstance(loaded, PrioritizedSequenceReplayBuffer)),
             ):
                 if mine != theirs:
                     problems.append(f"{what} is {theirs} in the file but {mine} in this model")
+            layout = self._buffer_layout()
+            saved = {key: getattr(loaded, key) for key in layout if key != "prioritized"}
+            saved["prioritized"] = isinstance(loaded, PrioritizedSequenceReplayBuffer)
+            problems += _layout_mismatches(layout, saved)
         if problems:
             self.replay_buffer = current
             raise ValueError(f"The replay buffer in {name} does not match this model: " + "; ".join(problems))
@@ -799,6 +802,14 @@ def meta_attributes(meta: dict[str, Any]) -> dict[str, Any]:
     """The plain (JSON) attributes of a replay buffer file's metadata, by name."""
     pairs = meta["attributes"]["dict"]
     return {name: value for name, value in pairs if not isinstance(value, dict)}
+
+
+def _layout_mismatches(mine: dict[str, Any], saved: dict[str, Any]) -> list[str]:
+    """``"<name> is <saved> in the file but <mine> in this model"`` for each setting of :meth:`ADRQN._buffer_layout`
+    that differs."""
+    return [
+        f"{key} is {saved[key]} in the file but {value} in this model" for key, value in mine.items() if value != saved[key]
+    ]
 
 
 def _space_text(description: dict[str, Any]) -> str:
