@@ -322,7 +322,7 @@ def test_n_step_targets_by_hand():
     th.testing.assert_close(one * mask, (rewards + (1 - dones) * g * next_q) * mask)  # n=1: the one-step target
 
 
-def test_n_steps_training():
+def test_n_steps_training(monkeypatch):
     import warnings
 
     env = make_flicker_env("CartPole-v1", seed=0)
@@ -339,11 +339,9 @@ def test_n_steps_training():
         used.append(n_steps)
         return original(rewards, dones, mask, next_q, gamma, n_steps)
 
-    adrqn_module.n_step_targets = spy
-    try:
-        model.learn(200)
-    finally:
-        adrqn_module.n_step_targets = original
+    monkeypatch.setattr(adrqn_module, "n_step_targets", spy)
+    model.learn(200)
+    monkeypatch.undo()
     assert model._n_updates > 0 and used == [3] * model._n_updates  # every update's target is the 3-step one
     with pytest.raises(ValueError, match="n_steps"):
         ADRQN("MlpLstmPolicy", env, n_steps=0)
@@ -376,7 +374,7 @@ def test_stored_state_is_the_acting_state():
     assert data.start_states[0].shape == (1, 16, 16)
 
 
-def test_stored_state_training_with_burn_in():
+def test_stored_state_training_with_burn_in(monkeypatch):
     env = make_flicker_env("CartPole-v1", seed=0)
     model = ADRQN(
         "MlpLstmPolicy",
@@ -394,9 +392,9 @@ def test_stored_state_training_with_burn_in():
         calls.append((lstm_states is not None, 0 if burn_in_observations is None else burn_in_observations["obs"].shape[1]))
         return original(obs, lstm_states, burn_in_observations, burn_in_lengths)
 
-    model.q_net.q_values_sequence = spy
+    monkeypatch.setattr(model.q_net, "q_values_sequence", spy)
     model.learn(200)
-    del model.q_net.q_values_sequence
+    monkeypatch.undo()
     assert model._n_updates > 0 and set(calls) == {(True, 2)}  # every update starts from the stored state, burns in 2
     # The trained steps' Q-values equal a reference unroll: from the stored state at each window's first real step,
     # the acting forward one step at a time over the real burn-in steps and then the trained ones.
