@@ -245,6 +245,9 @@ def test_acting_step_equals_nn_lstm_exactly(layers, bias):
 @pytest.mark.parametrize("action_input", ["coupled", "decoupled", "none"])
 def test_acting_forward_matches_the_nn_lstm_path(action_input, monkeypatch):
     policy = make_policy(action_input, n_lstm_layers=2)
+    # The cell path against nn.LSTM; the cached input projections have their own tests (test_acting_cache.py), and
+    # with several envs they agree with this path to rounding only.
+    policy.q_net.use_acting_cache = False
     VEC.seed(3)
     steps = random_sequence(VEC, n_envs=3, steps=4, rng=None)
 

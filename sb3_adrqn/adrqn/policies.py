@@ -1,5 +1,6 @@
 """Recurrent Q-networks for ADRQN (coupled action-observation LSTM), DDRQN (decoupled streams) and DRQN."""
 
+from collections.abc import Iterator
 from typing import Any, Literal, cast
 
 import numpy as np
@@ -17,8 +18,10 @@ from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 from torch.nn.utils.rnn import pack_padded_sequence
 
+from sb3_adrqn.adrqn.acting_cache import InputProjectionCache, input_projection, step_from_projection
 from sb3_adrqn.common.torch_layers import ActionObservationExtractor, PaperCNN, split_observation_space
 from sb3_adrqn.common.type_aliases import RNNStates, SequenceBatch, TorchRNNStates
+from sb3_adrqn.wrappers import PREV_ACTION_KEY
 
 ActionInput = Literal["coupled", "decoupled", "none"]
 #: Inside the network, the recurrent streams stay apart: one ``(h, c)`` per LSTM (one, or DDRQN's two), and the
@@ -83,6 +86,10 @@ class RecurrentQNetwork(BaseModel):
 
     action_space: spaces.Discrete
     features_extractor: ActionObservationExtractor
+    #: Acting steps reuse the first LSTM layer's input projections of inputs that recur exactly (blank frames per
+    #: previous action; DDRQN's action stream), on the CPU without gradient: see :mod:`~sb3_adrqn.adrqn.acting_cache`.
+    #: Set to ``False`` (on the class or a network) to compute every step in full.
+    use_acting_cache: bool = True
 
     def __init__(
         self,
@@ -127,6 +134,16 @@ class RecurrentQNetwork(BaseModel):
             if dueling
             else nn.Sequential(*create_mlp(self.state_size, n_actions, self.net_arch, activation_fn))
         )
+        #: The acting step's cached input projections (:attr:`use_acting_cache`).
+        self.acting_cache = InputProjectionCache(self._projection_parameters)
+
+    def _projection_parameters(self) -> Iterator[nn.Parameter]:
+        """The parameters the cached input projections depend on: the extractor and each LSTM's first input layer."""
+        yield from self.features_extractor.parameters()
+        for lstm in self._lstms():
+            yield cast(nn.Parameter, lstm.weight_ih_l0)  # the stubs type LSTM weights as Tensor | Module
+            if lstm.bias:
+                yield cast(nn.Parameter, lstm.bias_ih_l0)
 
     @property
     def lstm_state_shape(self) -> tuple[int, int]:
@@ -209,11 +226,86 @@ class RecurrentQNetwork(BaseModel):
         :return: Q-values ``[n_envs, n_actions]`` and the new state.
         """
         keep = (1.0 - episode_starts.float()).view(1, -1, 1)
-        state = (lstm_states[0] * keep, lstm_states[1] * keep)
-        features = tuple(part.unsqueeze(1) for part in self._stream_features(obs))
-        latent, new_states = self._recurrent(features, self._split_state(state))
-        assert latent is not None
-        return self.q_net(latent.squeeze(1)), self._join_state(new_states)
+        states = self._split_state((lstm_states[0] * keep, lstm_states[1] * keep))
+        assert states is not None
+        step = self._cached_step(obs, states) if self._acting_cache_applies() else None
+        if step is None:
+            features = tuple(part.unsqueeze(1) for part in self._stream_features(obs))
+            latent, new_states = self._recurrent(features, states)
+            assert latent is not None
+            latent = latent.squeeze(1)
+        else:
+            latent, new_states = step
+        return self.q_net(latent), self._join_state(new_states)
+
+    def _acting_cache_applies(self) -> bool:
+        """
+        Whether this acting step may reuse cached input projections (:mod:`~sb3_adrqn.adrqn.acting_cache`): switched
+        on, no gradient wanted, on the CPU (finding the blank rows on a GPU would cost a host sync), no previous reward
+        in the input (it varies continuously), and every LSTM one that :func:`_lstm_step` steps exactly.
+        """
+        return (
+            self.use_acting_cache
+            and not th.is_grad_enabled()
+            and self.lstm.weight_ih_l0.device.type == "cpu"
+            and not self.features_extractor.has_prev_reward
+            and all(_steps_as_cells(lstm) for lstm in self._lstms())
+        )
+
+    def _cached_step(self, obs: PyTorchObs, states: StreamStates) -> tuple[th.Tensor, StreamStates] | None:
+        """
+        The acting step with the first LSTM layer's input projections of recurring inputs looked up: blank
+        observations (per previous action) and, in DDRQN, the action stream's input. ``None`` when no input of this
+        step recurs (the plain step is then as fast).
+        """
+        extractor = self.features_extractor
+        preprocessed = preprocess_obs(obs, self.observation_space, normalize_images=self.normalize_images)
+        blank = extractor.blank_rows(preprocessed)
+        decoupled = self.action_lstm is not None
+        n_envs, n_blank = blank.shape[0], int(blank.sum())
+        if n_blank == 0 and not decoupled:
+            return None
+        cache = self.acting_cache
+        cache.refresh()
+        # The previous action of each row, the key of its cached rows (-1 where the input does not depend on it).
+        if extractor.action_embedding is None:
+            actions = th.full((n_envs,), -1, dtype=th.long)
+        else:
+            actions = cast(dict[str, th.Tensor], obs)[PREV_ACTION_KEY].reshape(n_envs).long()
+        lstms = self._lstms()
+
+        def coupled_input(rows: PyTorchObs) -> th.Tensor:  # what the observation stream's LSTM takes
+            return extractor.streams(rows)[0] if decoupled else extractor(rows)
+
+        # The observation stream: blank rows looked up, the others projected as one batch.
+        obs_keys = th.full_like(actions, -1) if decoupled else actions
+        blank_rows = _select_rows(preprocessed, blank)
+        if n_blank == n_envs:
+            projection = cache.rows(0, obs_keys, lambda i: input_projection(lstms[0], coupled_input(_row(blank_rows, i))))
+        else:
+            projection = input_projection(lstms[0], coupled_input(_select_rows(preprocessed, ~blank)))
+            if n_blank:
+                cached = cache.rows(
+                    0, obs_keys[blank], lambda i: input_projection(lstms[0], coupled_input(_row(blank_rows, i)))
+                )
+                full = projection.new_empty(n_envs, projection.shape[1])
+                full[~blank], full[blank] = projection, cached
+                projection = full
+        projections = [projection]
+        if decoupled:  # DDRQN's action stream: its input is the previous action alone, at every step
+            action_lstm = lstms[1]
+
+            def action_projection(i: int) -> th.Tensor:
+                return input_projection(action_lstm, cast(th.Tensor, extractor.action_features(_row(preprocessed, i))))
+
+            projections.append(cache.rows(1, actions, action_projection))
+        outputs, finals = [], []
+        for lstm, stream_projection, state in zip(lstms, projections, states, strict=True):
+            output, final = step_from_projection(lstm, stream_projection, state)
+            outputs.append(output)
+            finals.append(final)
+        latent = outputs[0] if len(outputs) == 1 else th.cat(outputs, dim=-1)
+        return latent, tuple(finals)
 
     def q_values_sequence(
         self,
@@ -357,6 +449,16 @@ def slice_time(obs: PyTorchObs, start: int, stop: int | None) -> PyTorchObs:
     if isinstance(obs, dict):
         return {key: value[:, start:stop] for key, value in obs.items()}
     return obs[:, start:stop]
+
+
+def _row(obs: PyTorchObs, i: int) -> PyTorchObs:
+    """Row ``i`` of ``[N, ...]`` observations, kept as a batch of one."""
+    return {k: v[i : i + 1] for k, v in obs.items()} if isinstance(obs, dict) else obs[i : i + 1]
+
+
+def _select_rows(obs: PyTorchObs, rows: th.Tensor) -> PyTorchObs:
+    """The rows of ``[N, ...]`` observations where the bool mask ``rows`` is set."""
+    return {k: v[rows] for k, v in obs.items()} if isinstance(obs, dict) else obs[rows]
 
 
 def _time_steps(obs: PyTorchObs) -> int:

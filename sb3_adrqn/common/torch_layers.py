@@ -288,24 +288,55 @@ class ActionObservationExtractor(BaseFeaturesExtractor):
 
         :param observations: Preprocessed observations (SB3's ``preprocess_obs``), as :meth:`forward` takes them.
         """
+        obs_features = self.obs_extractor(self._extractor_input(self.observation_part(observations)))
+        return obs_features, self.action_features(observations)
+
+    @property
+    def has_prev_reward(self) -> bool:
+        """Whether the action embedding also takes the previous reward (``"prev_reward"`` key)."""
+        return self._has_prev_reward
+
+    def observation_part(self, observations: th.Tensor | dict[str, th.Tensor]) -> th.Tensor | dict[str, th.Tensor]:
+        """The observation part of (preprocessed) observations: the previous action and reward left out."""
         source = self._obs_source
         # Keys are only read from a Dict observation space (the previous action's, or a Dict env's).
         keyed = cast(dict[str, th.Tensor], observations)
-        obs: th.Tensor | dict[str, th.Tensor]
         if source is None:
-            obs = observations
-        elif isinstance(source, str):
-            obs = keyed[source]
-        else:
-            obs = {key: keyed[key] for key in source}
-        if self._obs_wrap is not None:
-            obs = {self._obs_wrap: cast(th.Tensor, obs)}  # only a single (non-Dict) observation is wrapped
-        obs_features = self.obs_extractor(obs)
+            return observations
+        if isinstance(source, str):
+            return keyed[source]
+        return {key: keyed[key] for key in source}
+
+    def _extractor_input(self, obs: th.Tensor | dict[str, th.Tensor]) -> th.Tensor | dict[str, th.Tensor]:
+        """The observation part as the observation extractor takes it (a single tensor wrapped for a Dict extractor)."""
+        return {self._obs_wrap: cast(th.Tensor, obs)} if self._obs_wrap is not None else obs
+
+    def blank_rows(self, observations: th.Tensor | dict[str, th.Tensor]) -> th.Tensor:
+        """
+        Which of the ``N`` (preprocessed) observations are blank: every value of their observation part is zero, as
+        a flickering env's blanked frames are (:class:`~sb3_adrqn.wrappers.FlickerObservation`).
+
+        :return: A bool tensor ``[N]``.
+        """
+        part = self.observation_part(observations)
+        parts = list(part.values()) if isinstance(part, dict) else [part]
+        n = parts[0].shape[0]
+        blank = th.ones(n, dtype=th.bool, device=parts[0].device)
+        for tensor in parts:
+            blank &= ~tensor.reshape(n, -1).any(dim=1)
+        return blank
+
+    def action_features(self, observations: th.Tensor | dict[str, th.Tensor]) -> th.Tensor | None:
+        """
+        The embedded previous action ``[N, action_features_dim]`` (with the previous reward where the observations
+        carry it) of preprocessed observations; ``None`` without the action input (DRQN).
+        """
         if self.action_embedding is None:
-            return obs_features, None
+            return None
+        keyed = cast(dict[str, th.Tensor], observations)
         prev_action = keyed[PREV_ACTION_KEY]  # one-hot from SB3's preprocess_obs
         action_input = prev_action.reshape(prev_action.shape[0], -1)
         if self._has_prev_reward:
             prev_reward = keyed[PREV_REWARD_KEY]
             action_input = th.cat([action_input, prev_reward.reshape(prev_reward.shape[0], -1).float()], dim=1)
-        return obs_features, self.action_embedding(action_input)
+        return self.action_embedding(action_input)
