@@ -21,7 +21,7 @@ from torch.nn.utils.rnn import pack_padded_sequence
 from sb3_adrqn.adrqn.acting_cache import InputProjectionCache, input_projection, step_from_projection
 from sb3_adrqn.common.torch_layers import ActionObservationExtractor, PaperCNN, split_observation_space
 from sb3_adrqn.common.type_aliases import RNNStates, SequenceBatch, TorchRNNStates
-from sb3_adrqn.wrappers import PREV_ACTION_KEY
+from sb3_adrqn.common.wrappers import PREV_ACTION_KEY
 
 ActionInput = Literal["coupled", "decoupled", "none"]
 #: Inside the network, the recurrent streams stay apart: one ``(h, c)`` per LSTM (one, or DDRQN's two), and the

@@ -24,7 +24,7 @@ from gymnasium.wrappers import OrderEnforcing, PassiveEnvChecker
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecEnvWrapper, VecTransposeImage
 
-from sb3_adrqn.wrappers import BinaryToImage, FlickerObservation, PrevActionWrapper
+from sb3_adrqn.common.wrappers import BinaryToImage, FlickerObservation, PrevActionWrapper
 
 #: gymnasium's own ``TimeLimit``, also when rl_zoo3 has replaced ``gymnasium.wrappers.TimeLimit`` by its subclass.
 TimeLimit: type = next(cls for cls in gym.wrappers.TimeLimit.__mro__ if cls.__name__ == "TimeLimit")

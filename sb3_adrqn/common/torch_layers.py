@@ -8,7 +8,7 @@ from stable_baselines3.common.preprocessing import is_image_space
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, CombinedExtractor, FlattenExtractor, NatureCNN
 from torch import nn
 
-from sb3_adrqn.wrappers import OBS_KEY, PREV_ACTION_KEY, PREV_REWARD_KEY
+from sb3_adrqn.common.wrappers import OBS_KEY, PREV_ACTION_KEY, PREV_REWARD_KEY
 
 #: The convolutions of the ADRQN/DRQN/Nature-DQN network: (out_channels, kernel_size, stride).
 PAPER_CONV_LAYERS: tuple[tuple[int, int, int], ...] = ((32, 8, 4), (64, 4, 2), (64, 3, 1))
