@@ -52,6 +52,17 @@ CONFIGS: dict[str, dict[str, Any]] = {
     "tau": {"tau": 0.005, "target_update_interval": 1},
     "noresc": {"value_rescaling": False},
     "b128": {"batch_size": 128},
+    # Network sizes: a hidden layer in the Q head, a wider LSTM, RecurrentPPO's LSTM size.
+    "head64": {"policy_kwargs": {"net_arch": [64]}},
+    "wide128": {"policy_kwargs": {"lstm_hidden_size": 128, "net_arch": [128]}},
+    "lstm256": {"policy_kwargs": {"lstm_hidden_size": 256, "net_arch": [64]}},
+    "zoo-head64": {
+        "train_freq": 256,
+        "gradient_steps": 128,
+        "target_update_interval": 10,
+        "batch_size": 64,
+        "policy_kwargs": {"net_arch": [64]},
+    },
 }
 
 

@@ -596,6 +596,19 @@ class RecurrentDQNPolicy(BasePolicy):
         self.action_lstm_hidden_size = action_lstm_hidden_size
         self.dueling = dueling
         self.lstm_kwargs = check_lstm_kwargs(lstm_kwargs)
+        #: The keyword arguments of every :class:`RecurrentQNetwork` this policy builds (as SB3's ``DQNPolicy.net_args``;
+        #: the features extractor is made per network).
+        self.net_args: dict[str, Any] = dict(
+            lstm_hidden_size=self.lstm_hidden_size,
+            n_lstm_layers=self.n_lstm_layers,
+            action_input=self.action_input,
+            action_lstm_hidden_size=self.action_lstm_hidden_size,
+            net_arch=self.net_arch,
+            activation_fn=self.activation_fn,
+            normalize_images=self.normalize_images,
+            dueling=self.dueling,
+            lstm_kwargs=self.lstm_kwargs,
+        )
         self._build(lr_schedule)
 
     def _make_features_extractor(self) -> ActionObservationExtractor:
@@ -624,15 +637,7 @@ class RecurrentDQNPolicy(BasePolicy):
             self.observation_space,
             self.action_space,
             features_extractor=self._make_features_extractor(),
-            lstm_hidden_size=self.lstm_hidden_size,
-            n_lstm_layers=self.n_lstm_layers,
-            action_input=self.action_input,
-            action_lstm_hidden_size=self.action_lstm_hidden_size,
-            net_arch=self.net_arch,
-            activation_fn=self.activation_fn,
-            normalize_images=self.normalize_images,
-            dueling=self.dueling,
-            lstm_kwargs=self.lstm_kwargs,
+            **self.net_args,
         ).to(self.device)
 
     @property
@@ -720,20 +725,13 @@ class RecurrentDQNPolicy(BasePolicy):
         data = super()._get_constructor_parameters()
         data.update(
             dict(
-                net_arch=self.net_arch,
-                activation_fn=self.activation_fn,
+                **self.net_args,
                 lr_schedule=self._dummy_schedule,
                 optimizer_class=self.optimizer_class,
                 optimizer_kwargs=self.optimizer_kwargs,
                 features_extractor_class=self.features_extractor_class,
                 features_extractor_kwargs=self.features_extractor_kwargs,
-                lstm_hidden_size=self.lstm_hidden_size,
-                n_lstm_layers=self.n_lstm_layers,
                 action_embedding_dim=self.action_embedding_dim,
-                action_input=self.action_input,
-                action_lstm_hidden_size=self.action_lstm_hidden_size,
-                dueling=self.dueling,
-                lstm_kwargs=self.lstm_kwargs,
             )
         )
         return data
