@@ -64,21 +64,91 @@ CONFIGS: dict[str, dict[str, Any]] = {
         "policy_kwargs": {"net_arch": [64]},
     },
 }
+#: Diagnoses rather than candidates: other set-ups under the same evaluation, to find out why the defaults swing. Keys
+#: starting with "_" belong to the run, not to ADRQN: ``"_algo": "dqn"`` trains SB3 ``DQN("MlpPolicy")`` instead (no
+#: previous action); ``"_blank_flag"`` appends a 0/1 "this observation is blank" feature to the observation (is a
+#: blank frame, all zeros, confused with states near the upright equilibrium?); ``"_vecnormalize"`` normalises the
+#: observations with ``VecNormalize`` (running mean and std, as the RL Zoo's tuned RecurrentPPO entry for
+#: CartPoleNoVel does; the evaluations use the training statistics). Run them on ``CartPole-v1`` too (``--envs``) to
+#: see the fully observed task.
+DQN_ZOO = dict(  # the RL Zoo's tuned dqn.yml entry for CartPole-v1
+    _algo="dqn",
+    learning_rate=2.3e-3,
+    batch_size=64,
+    buffer_size=100_000,
+    learning_starts=1_000,
+    gamma=0.99,
+    target_update_interval=10,
+    train_freq=256,
+    gradient_steps=128,
+    exploration_fraction=0.16,
+    exploration_final_eps=0.04,
+    policy_kwargs={"net_arch": [256, 256]},
+)
+CONFIGS.update(
+    {
+        "blank-flag": {"_blank_flag": True},
+        "blank-flag-zoo": {**CONFIGS["zoo"], "_blank_flag": True},
+        "vecnormalize": {"_vecnormalize": True},
+        "dqn-zoo": DQN_ZOO,
+        "dqn-zoo-64": {**DQN_ZOO, "policy_kwargs": {"net_arch": [64]}},
+    }
+)
 
 
-def greedy_returns(model: Any, env_id: str, seed: int, episodes: int) -> list[float]:
-    """``episodes`` greedy episodes, the ``i``-th on a fresh reset with seed ``seed + i``, the LSTM state carried."""
+def make_run_env(env_id: str, spec: dict[str, Any]) -> Any:
+    """One env as a run of ``spec`` sees it: the blank flag if asked, the previous action unless SB3 DQN runs."""
     import gymnasium as gym
 
+    import sb3_adrqn  # noqa: F401  (registers the ids)
     from sb3_adrqn.wrappers import PrevActionWrapper
 
-    env = PrevActionWrapper(gym.make(env_id))
+    env = gym.make(env_id)
+    if spec.get("_blank_flag"):
+        env = BlankFlag(env)
+    return env if spec.get("_algo") == "dqn" else PrevActionWrapper(env)
+
+
+class BlankFlag:
+    """``"_blank_flag"``: the observation with a last feature, 1.0 where every value of it is zero (a blank frame)."""
+
+    def __new__(cls, env: Any) -> Any:
+        import gymnasium as gym
+        from gymnasium import spaces
+
+        class _BlankFlag(gym.ObservationWrapper):
+            def __init__(self, env: gym.Env) -> None:
+                super().__init__(env)
+                low, high = env.observation_space.low, env.observation_space.high
+                self.observation_space = spaces.Box(
+                    np.append(low, 0).astype(np.float32), np.append(high, 1).astype(np.float32)
+                )
+
+            def observation(self, obs: np.ndarray) -> np.ndarray:
+                return np.append(obs, float(not np.any(obs))).astype(np.float32)
+
+        return _BlankFlag(env)
+
+
+def greedy_returns(model: Any, env_id: str, seed: int, episodes: int, spec: Any = None, normalize: Any = None) -> list[float]:
+    """
+    ``episodes`` greedy episodes, the ``i``-th on a fresh reset with seed ``seed + i``, the LSTM state carried (a run
+    of ``spec``'s env; ``normalize``: a ``VecNormalize`` whose statistics normalise the observations).
+    """
+    env = make_run_env(env_id, spec or {})
+    recurrent = (spec or {}).get("_algo") != "dqn"
     returns = []
     for episode in range(episodes):
         obs, _ = env.reset(seed=seed + episode)
         state, start, done, total = None, np.ones(1, dtype=bool), False, 0.0
         while not done:
-            action, state = model.predict({k: np.asarray(v)[None] for k, v in obs.items()}, state, start, deterministic=True)
+            batch = {k: np.asarray(v)[None] for k, v in obs.items()} if isinstance(obs, dict) else np.asarray(obs)[None]
+            if normalize is not None:
+                batch = normalize.normalize_obs(batch)
+            if recurrent:
+                action, state = model.predict(batch, state, start, deterministic=True)
+            else:
+                action, _ = model.predict(batch, deterministic=True)
             start = np.zeros(1, dtype=bool)
             obs, reward, terminated, truncated, _ = env.step(int(action[0]))
             total += float(reward)
@@ -89,18 +159,25 @@ def greedy_returns(model: Any, env_id: str, seed: int, episodes: int) -> list[fl
 
 def run_one(env_id: str, seed: int, name: str, kwargs: dict[str, Any], timesteps: int, eval_freq: int, episodes: int):
     """One run: train with the candidate's settings, greedy evaluations along the way; returns the row."""
+    from stable_baselines3 import DQN
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import VecNormalize
 
-    import sb3_adrqn  # noqa: F401  (registers the ids)
     from sb3_adrqn import ADRQN
-    from sb3_adrqn.wrappers import PrevActionWrapper
 
-    settings = dict(kwargs)
+    settings = {k: v for k, v in kwargs.items() if not k.startswith("_")}
     if isinstance(settings.get("learning_rate"), str):
         settings["learning_rate"] = zoo_schedule(settings["learning_rate"])
-    env = make_vec_env(env_id, n_envs=1, seed=seed, wrapper_class=PrevActionWrapper)
-    model = ADRQN("MlpLstmPolicy", env, seed=seed, device="cpu", **settings)
+    env: Any = make_vec_env(lambda: make_run_env(env_id, kwargs), n_envs=1, seed=seed)
+    normalize = None
+    if kwargs.get("_vecnormalize"):
+        keys = ["obs"] if kwargs.get("_algo") != "dqn" else None
+        env = normalize = VecNormalize(env, norm_obs_keys=keys, norm_reward=False)
+    if kwargs.get("_algo") == "dqn":
+        model: Any = DQN("MlpPolicy", env, seed=seed, device="cpu", **settings)
+    else:
+        model = ADRQN("MlpLstmPolicy", env, seed=seed, device="cpu", **settings)
     curve: list[float] = []
     eval_seconds = [0.0]
 
@@ -108,7 +185,8 @@ def run_one(env_id: str, seed: int, name: str, kwargs: dict[str, Any], timesteps
         def _on_step(self) -> bool:
             if self.num_timesteps % eval_freq == 0:
                 start = time.perf_counter()
-                curve.append(float(np.mean(greedy_returns(self.model, env_id, 10_000 + seed, episodes))))
+                returns = greedy_returns(self.model, env_id, 10_000 + seed, episodes, kwargs, normalize)
+                curve.append(float(np.mean(returns)))
                 eval_seconds[0] += time.perf_counter() - start
             return True
 
