@@ -556,16 +556,52 @@ def _make_eval_callback(eval_env: Any, task: Task, eval_freq: int, episodes: int
     return CurveCallback()
 
 
+def effective_hyperparameters(model: Any) -> dict[str, Any]:
+    """
+    What a run trained with, defaults included: every constructor argument of the algorithm that the model keeps as
+    an attribute, and the policy's constructor parameters (the resolved network sizes among them), as JSON values
+    (classes and other objects by name).
+    """
+    import inspect
+
+    def plain(value: Any) -> Any:
+        if value is None or isinstance(value, (bool, int, float, str)):
+            return value
+        if isinstance(value, (np.integer, np.floating, np.bool_)):
+            return value.item()
+        if isinstance(value, dict):
+            return {str(k): plain(v) for k, v in value.items()}
+        if isinstance(value, (list, tuple)):
+            return [plain(v) for v in value]
+        if isinstance(value, type):
+            return f"{value.__module__}.{value.__qualname__}"
+        return repr(value)
+
+    skip = {"policy", "env", "tensorboard_log", "verbose", "device", "_init_setup_model", "policy_kwargs"}
+    algorithm = {
+        name: plain(getattr(model, name))
+        for name in inspect.signature(type(model).__init__).parameters
+        if name not in skip and name != "self" and hasattr(model, name)
+    }
+    policy_skip = {"observation_space", "action_space", "lr_schedule", "features_extractor"}
+    policy = {k: plain(v) for k, v in model.policy._get_constructor_parameters().items() if k not in policy_skip}
+    return {"algorithm": algorithm, "policy": policy}
+
+
 def versions() -> dict[str, str]:
     """Versions of Python and the libraries that shape the results."""
     import importlib.metadata as md
 
+    from sb3_adrqn.version import __version__
+
     out = {"python": platform.python_version()}
-    for name in ("numpy", "torch", "gymnasium", "stable_baselines3", "sb3_contrib", "sb3_adrqn", "minatar", "ray"):
+    for name in ("numpy", "torch", "gymnasium", "stable_baselines3", "sb3_contrib", "minatar", "ray"):
         try:
             out[name] = md.version(name.replace("_", "-"))
         except md.PackageNotFoundError:
             continue
+    # The code that ran, not the metadata of an install: an editable install keeps the version it was installed at.
+    out["sb3_adrqn"] = __version__
     return out
 
 
@@ -651,6 +687,7 @@ def run_one(
         "wall_seconds": time.perf_counter() - start,
         "steps_per_second": model.num_timesteps / train_seconds if train_seconds > 0 else math.nan,
         "settings": settings,
+        "hyperparameters": effective_hyperparameters(model),
         "device": device,
         "versions": versions(),
         "machine": machine(),

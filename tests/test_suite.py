@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from stable_baselines3.common.env_util import make_vec_env
 
-import sb3_adrqn  # noqa: F401  (registers TMaze-v0)
+import sb3_adrqn  # registers TMaze-v0
 from sb3_adrqn import suite
 from sb3_adrqn.common import env_state
 from sb3_adrqn.envs import TMaze
@@ -311,3 +311,27 @@ def test_rppo_zoo_reads_the_zoo_entry():
     assert isinstance(model.get_env(), VecNormalize) and model.n_envs == 8 and model.gamma == 0.98
     assert isinstance(eval_env, VecNormalize) and not eval_env.training and not eval_env.norm_reward
     assert not suite.ALGOS["rppo_zoo"].runs_on("FlickerCartPole-v1")
+
+
+def test_versions_name_the_code_that_ran():
+    from sb3_adrqn.suite import versions
+
+    found = versions()
+    assert found["sb3_adrqn"] == sb3_adrqn.__version__  # not an editable install's stale metadata
+    assert {"python", "numpy", "torch", "gymnasium", "stable_baselines3"} <= set(found)
+
+
+def test_effective_hyperparameters_include_the_defaults():
+    from stable_baselines3.common.env_util import make_vec_env
+
+    from sb3_adrqn import ADRQN
+    from sb3_adrqn.suite import effective_hyperparameters
+    from sb3_adrqn.wrappers import PrevActionWrapper
+
+    env = make_vec_env("CartPoleNoVel-v1", n_envs=1, wrapper_class=PrevActionWrapper)
+    found = effective_hyperparameters(ADRQN("MlpLstmPolicy", env, batch_size=16))
+    json.dumps(found)  # the result file can hold it
+    algorithm, policy = found["algorithm"], found["policy"]
+    assert algorithm["batch_size"] == 16 and algorithm["target_update_interval"] == 500  # given, and a class default
+    assert algorithm["sequence_length"] == 10 and algorithm["learning_rate"] == 1e-3
+    assert (policy["lstm_hidden_size"], policy["action_embedding_dim"]) == (64, 16)  # resolved from None
