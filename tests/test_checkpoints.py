@@ -16,7 +16,7 @@ from stable_baselines3.common.save_util import save_to_pkl
 
 from sb3_adrqn import ADRQN
 from sb3_adrqn.common import atomic
-from sb3_adrqn.common.atomic import atomic_write, write_text_atomic
+from sb3_adrqn.common.atomic import atomic_write, write_bytes_atomic, write_text_atomic
 from sb3_adrqn.common.sum_tree import SumTree
 from sb3_adrqn.envs import make_flicker_env
 from sb3_adrqn.experiments import latest_checkpoint
@@ -236,3 +236,26 @@ def test_latest_checkpoint_skips_damaged_checkpoints_and_names_them(tmp_path):
         path.write_bytes(b"PK\x03\x04 not a zip")
     with pytest.warns(UserWarning, match="damaged or incomplete"):
         assert latest_checkpoint(run) is None
+
+
+def test_the_next_write_removes_what_a_killed_writer_left(tmp_path):
+    import socket
+    import subprocess
+    import sys
+
+    from sb3_adrqn.common.atomic import remove_stale_temporaries
+
+    path = tmp_path / "model.zip"
+    host = socket.gethostname().replace(".", "-")
+    child = subprocess.Popen([sys.executable, "-c", "pass"])
+    child.wait()  # its pid now names no running process
+    dead = tmp_path / f".model.zip.{host}.{child.pid}.0badc0de.tmp"
+    live = tmp_path / f".model.zip.{host}.{os.getppid()}.00000001.tmp"  # a writer that still runs
+    foreign = tmp_path / f".model.zip.otherhost.{child.pid}.00000002.tmp"  # a shared folder's other host
+    other_file = tmp_path / f".buffer.pkl.{host}.{child.pid}.00000003.tmp"  # another target's
+    for temp in (dead, live, foreign, other_file):
+        temp.write_bytes(b"half-written")
+    write_bytes_atomic(path, b"complete")
+    assert path.read_bytes() == b"complete"
+    assert not dead.exists() and live.exists() and foreign.exists() and other_file.exists()
+    assert remove_stale_temporaries(tmp_path / "buffer.pkl") == [other_file] and not other_file.exists()

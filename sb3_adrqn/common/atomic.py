@@ -4,13 +4,14 @@ Crash-safe file writes: a file is either its old content or its complete new con
 The new content goes to a temporary file in the same folder, which is flushed and ``fsync``-ed, then renamed over the
 target (``os.replace``, atomic on POSIX and Windows), and the folder is ``fsync``-ed so that the rename itself
 survives a power loss. A process killed at any moment leaves the old file (and at worst a stray
-``.<name>.<pid>.<random>.tmp`` beside it); a failed write (a full disk...) removes the temporary file and keeps the
-old one.
+``.<name>.<host>.<pid>.<random>.tmp`` beside it, which the next write of the same file removes once no process of
+that id runs on this host); a failed write (a full disk...) removes the temporary file and keeps the old one.
 """
 
 import errno
 import os
 import secrets
+import socket
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -18,6 +19,44 @@ from typing import IO, Any
 
 #: Suffix of the temporary files (hidden, so that globs like ``model_*_steps.zip`` never match them).
 TEMP_SUFFIX = ".tmp"
+
+
+def _host() -> str:
+    """This host's name as it appears in temporary file names (dots replaced: they separate the fields)."""
+    return socket.gethostname().replace(".", "-") or "host"
+
+
+def _alive(pid: int) -> bool:
+    """Whether a process with this id runs on this host (one we may not signal counts as running)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OSError):
+        return True
+    return True
+
+
+def remove_stale_temporaries(path: str | os.PathLike[str]) -> list[Path]:
+    """
+    Remove the temporary files that writers of ``path`` killed mid-write left beside it: those of this host whose
+    process no longer runs. Temporary files of running writers, and of other hosts (a shared folder), stay.
+
+    :return: The files removed.
+    """
+    path = Path(path)
+    host, removed = _host(), []
+    for temp in path.parent.glob(f".{path.name}.*{TEMP_SUFFIX}"):
+        fields = temp.name[len(path.name) + 2 : -len(TEMP_SUFFIX)].split(".")
+        if len(fields) != 3 or fields[0] != host or not fields[1].isdigit():
+            continue
+        if int(fields[1]) != os.getpid() and not _alive(int(fields[1])):
+            try:
+                temp.unlink()
+                removed.append(temp)
+            except OSError:  # another writer removed it first, or the folder is read-only: harmless
+                pass
+    return removed
 
 
 def _fsync_dir(directory: Path) -> None:
@@ -56,7 +95,8 @@ def atomic_write(path: str | os.PathLike[str], mode: str = "wb") -> Iterator[IO[
         raise ValueError(f"atomic_write mode must be 'wb', 'w+b' or 'w', got {mode!r}")
     path = Path(path)
     directory = path.parent
-    temp = directory / f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}{TEMP_SUFFIX}"
+    remove_stale_temporaries(path)
+    temp = directory / f".{path.name}.{_host()}.{os.getpid()}.{secrets.token_hex(4)}{TEMP_SUFFIX}"
     try:
         # O_EXCL: never follow or reuse anything already there; 0o666 & ~umask, as open(path, "w") would create it.
         access = os.O_RDWR if "+" in mode else os.O_WRONLY
