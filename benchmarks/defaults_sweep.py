@@ -213,7 +213,10 @@ def table(rows: list[dict[str, Any]]) -> str:
     groups: dict[tuple[str, str], list[dict[str, Any]]] = defaultdict(list)
     for row in rows:
         groups[(row["name"], row["env"])].append(row)
-    lines = ["| candidate | task | seeds | final | last 3 evals | best | wall s |", "|---|---|---|---|---|---|---|"]
+    lines = [
+        "| candidate | task | seeds | final | last 3 evals | best | largest fall | wall s |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
     for (name, env), group in sorted(groups.items()):
 
         def mean(key: str, group: list[dict[str, Any]] = group) -> float:
@@ -221,9 +224,15 @@ def table(rows: list[dict[str, Any]]) -> str:
 
         lines.append(
             f"| {name} | {env} | {len(group)} | {mean('final'):.0f} | {mean('last3'):.0f} | {mean('best'):.0f} | "
-            f"{mean('wall'):.0f} |"
+            f"{np.mean([largest_fall(r['curve']) for r in group]):.0f} | {mean('wall'):.0f} |"
         )
     return "\n".join(lines)
+
+
+def largest_fall(curve: list[float]) -> float:
+    """The largest fall of a learning curve: an evaluation minus the lowest one after it, at most (0 if it never falls)."""
+    values = np.asarray(curve, dtype=float)
+    return float(np.max(np.maximum.accumulate(values) - values)) if values.size else 0.0
 
 
 def main() -> None:

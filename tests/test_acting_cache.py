@@ -166,7 +166,10 @@ def test_cache_follows_every_parameter_write():
     with th.no_grad():
         q_net.features_extractor.obs_extractor.cnn[0].bias.add_(0.5)
     check()
-    # 4. a write through .data bypasses version counters: clear() is the documented remedy
+    # 4. SB3's load_from_vector (ARS, evolution strategies) replaces each parameter's data
+    policy.load_from_vector(policy.parameters_to_vector() * 0.9)
+    check()
+    # 5. a write through .data bypasses version counters: clear() is the documented remedy
     q_net.lstm.weight_ih_l0.data.mul_(0.5)
     q_net.acting_cache.clear()
     check()
