@@ -14,6 +14,7 @@ seeds of the final evaluation, of the last three, of the best, and the wall time
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import time
 from collections import defaultdict
@@ -70,7 +71,9 @@ CONFIGS: dict[str, dict[str, Any]] = {
 #: blank frame, all zeros, confused with states near the upright equilibrium?); ``"_vecnormalize"`` normalises the
 #: observations with ``VecNormalize`` (running mean and std, as the RL Zoo's tuned RecurrentPPO entry for
 #: CartPoleNoVel does; the evaluations use the training statistics). Run them on ``CartPole-v1`` too (``--envs``) to
-#: see the fully observed task.
+#: see the fully observed task. ``"_averages"``: also evaluate Polyak averages of the online weights (weight
+#: averaging, Nikishin et al. 2018), ``average ← (1 - τ) average + τ online`` after every env step once learning
+#: starts, one per τ, beside the online network in the same run.
 DQN_ZOO = dict(  # the RL Zoo's tuned dqn.yml entry for CartPole-v1
     _algo="dqn",
     learning_rate=2.3e-3,
@@ -90,6 +93,8 @@ CONFIGS.update(
         "blank-flag": {"_blank_flag": True},
         "blank-flag-zoo": {**CONFIGS["zoo"], "_blank_flag": True},
         "vecnormalize": {"_vecnormalize": True},
+        "averages": {"_averages": [0.002, 0.0005]},
+        "zoo-averages": {**CONFIGS["zoo"], "_averages": [0.002, 0.0005]},
         "dqn-zoo": DQN_ZOO,
         "dqn-zoo-64": {**DQN_ZOO, "policy_kwargs": {"net_arch": [64]}},
     }
@@ -162,6 +167,7 @@ def run_one(env_id: str, seed: int, name: str, kwargs: dict[str, Any], timesteps
     from stable_baselines3 import DQN
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.utils import polyak_update
     from stable_baselines3.common.vec_env import VecNormalize
 
     from sb3_adrqn import ADRQN
@@ -180,11 +186,33 @@ def run_one(env_id: str, seed: int, name: str, kwargs: dict[str, Any], timesteps
         model = ADRQN("MlpLstmPolicy", env, seed=seed, device="cpu", **settings)
     curve: list[float] = []
     eval_seconds = [0.0]
+    # "_averages": Polyak averages of the online network's weights, one per rate, evaluated beside it (they do not
+    # act in training, and their evaluations draw no training randomness: the run itself is unchanged).
+    averages = {float(tau): copy.deepcopy(model.q_net) for tau in kwargs.get("_averages", ())}
+    for net in averages.values():
+        net.use_acting_cache = False  # polyak_update writes through .data, which version counters do not see
+    average_curves: dict[str, list[float]] = {str(tau): [] for tau in averages}
+
+    def averaged_return(net: Any) -> float:
+        online = model.policy.q_net
+        model.policy.q_net = net
+        try:
+            return float(np.mean(greedy_returns(model, env_id, 10_000 + seed, episodes, kwargs, normalize)))
+        finally:
+            model.policy.q_net = online
 
     class Curve(BaseCallback):
         def _on_step(self) -> bool:
+            for tau, net in averages.items():
+                if self.num_timesteps > model.learning_starts:
+                    polyak_update(model.q_net.parameters(), net.parameters(), tau)
+                else:
+                    net.load_state_dict(model.q_net.state_dict())
             if self.num_timesteps % eval_freq == 0:
                 start = time.perf_counter()
+                for tau, net in averages.items():
+                    net.set_training_mode(False)
+                    average_curves[str(tau)].append(averaged_return(net))
                 returns = greedy_returns(self.model, env_id, 10_000 + seed, episodes, kwargs, normalize)
                 curve.append(float(np.mean(returns)))
                 eval_seconds[0] += time.perf_counter() - start
@@ -205,6 +233,7 @@ def run_one(env_id: str, seed: int, name: str, kwargs: dict[str, Any], timesteps
         final=curve[-1],
         best=max(curve),
         last3=float(np.mean(curve[-3:])),
+        **({"average_curves": average_curves} if averages else {}),
     )
 
 
@@ -213,6 +242,9 @@ def table(rows: list[dict[str, Any]]) -> str:
     groups: dict[tuple[str, str], list[dict[str, Any]]] = defaultdict(list)
     for row in rows:
         groups[(row["name"], row["env"])].append(row)
+        for tau, averaged in row.get("average_curves", {}).items():  # a Polyak average's evaluations: a row of its own
+            curve = {"curve": averaged, "final": averaged[-1], "best": max(averaged), "last3": float(np.mean(averaged[-3:]))}
+            groups[(f"{row['name']}, Polyak average τ = {tau}", row["env"])].append({**row, **curve})
     lines = [
         "| candidate | task | seeds | final | last 3 evals | best | largest fall | wall s |",
         "|---|---|---|---|---|---|---|---|",
