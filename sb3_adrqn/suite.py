@@ -317,6 +317,7 @@ class Algo:
     :param prev_action: Feed the previous action (``PrevActionWrapper``, as ADRQN and DDRQN need).
     :param frame_stack: ``VecFrameStack(n_stack)`` on the training and eval envs.
     :param tasks: The tasks it runs on (``None``: all).
+    :param kwargs: Keyword arguments beyond the library defaults (an ablation of one setting).
     """
 
     name: str
@@ -325,6 +326,7 @@ class Algo:
     prev_action: bool = False
     frame_stack: int | None = None
     tasks: tuple[str, ...] | None = None
+    kwargs: dict[str, Any] = field(default_factory=dict)
 
     def runs_on(self, task: str) -> bool:
         return self.tasks is None or task in self.tasks
@@ -337,6 +339,13 @@ ALGOS: dict[str, Algo] = {
     algo.name: algo
     for algo in (
         Algo("adrqn", "sb3_adrqn `ADRQN`, library defaults, previous action through `PrevActionWrapper`", prev_action=True),
+        Algo(
+            "adrqn_avg",
+            "sb3_adrqn `ADRQN`, library defaults plus weight averaging for the greedy policy (`average_tau=0.0005`: "
+            "the same training run, evaluated with a Polyak average of the online weights)",
+            prev_action=True,
+            kwargs={"average_tau": 0.0005},
+        ),
         Algo("drqn", "sb3_adrqn `DRQN`, library defaults (observations only)"),
         Algo("ddrqn", "sb3_adrqn `DDRQN`, library defaults, previous action through `PrevActionWrapper`", prev_action=True),
         Algo("rppo", "sb3-contrib `RecurrentPPO`, library defaults, 8 envs", n_envs=8),
@@ -352,7 +361,7 @@ ALGOS: dict[str, Algo] = {
     )
 }
 #: Pairs ``(X, Y)`` whose probability of improvement P(X > Y) the report gives.
-IMPROVEMENT_PAIRS = (("adrqn", "drqn"), ("adrqn", "rppo"), ("adrqn", "rppo_zoo"))
+IMPROVEMENT_PAIRS = (("adrqn", "drqn"), ("adrqn", "rppo"), ("adrqn", "rppo_zoo"), ("adrqn_avg", "adrqn"))
 
 
 def zoo_schedule(value: str) -> Any:
@@ -434,7 +443,7 @@ def build(algo: str, task: str, seed: int, device: str = "cpu") -> tuple[Any, An
     from sb3_adrqn.wrappers import PrevActionWrapper
 
     spec, env_id = ALGOS[algo], TASKS[task].env_id
-    kwargs: dict[str, Any] = {}
+    kwargs: dict[str, Any] = dict(spec.kwargs)
     n_envs, normalize_kwargs = spec.n_envs, None
     if algo == "rppo_zoo":
         kwargs, n_envs, normalize_kwargs = zoo_hyperparams()
@@ -447,9 +456,9 @@ def build(algo: str, task: str, seed: int, device: str = "cpu") -> tuple[Any, An
         env = VecNormalize(env, **normalize_kwargs)
         eval_env = VecNormalize(eval_env, **{**normalize_kwargs, "training": False, "norm_reward": False})
     model: BaseAlgorithm
-    if algo in ("adrqn", "drqn", "ddrqn"):
-        cls = {"adrqn": ADRQN, "drqn": DRQN, "ddrqn": DDRQN}[algo]
-        model = cls("MlpLstmPolicy", env, seed=seed, device=device)
+    if algo in ("adrqn", "adrqn_avg", "drqn", "ddrqn"):
+        cls = {"adrqn": ADRQN, "adrqn_avg": ADRQN, "drqn": DRQN, "ddrqn": DDRQN}[algo]
+        model = cls("MlpLstmPolicy", env, seed=seed, device=device, **kwargs)
     elif algo in ("rppo", "rppo_zoo"):
         policy = kwargs.pop("policy", "MlpLstmPolicy")
         model = RecurrentPPO(policy, env, seed=seed, device=device, **kwargs)

@@ -33,6 +33,7 @@ KWARGS = dict(
     train_freq=4,
     gradient_steps=1,
     exploration_fraction=0.5,
+    average_tau=0.01,  # the weight average is part of the run: resumed, it must continue exactly too
     seed=3,
     device="cpu",
 )

@@ -168,6 +168,12 @@ class ADRQN(DQN):
     :param priority_alpha: Priority exponent ``α`` of prioritised replay (0.6 as in PER; R2D2 uses 0.9).
     :param priority_beta: Initial importance-sampling exponent ``β``, annealed linearly to 1 over training.
     :param priority_eta: ``η`` of the window priority (0.9 as in R2D2).
+    :param average_tau: Weight averaging for the greedy policy (Nikishin et al. 2018, "Improving Stability in Deep
+        Reinforcement Learning with Weight Averaging"): the policy keeps a Polyak average of the online network,
+        ``average ← (1 − τ) average + τ online`` after every env step once learning has started (a copy of it before),
+        and greedy actions (``predict(deterministic=True)``, ``evaluate_policy``) come from the average. Exploration
+        in training still acts with the online network, so the training run is the same with or without it. 0
+        (default): no average; greedy actions from the online network, as in SB3's ``DQN``.
     :param stats_window_size: Window size for the rollout logging, specifying the number of episodes to average
         the reported success rate, mean episode length, and mean reward over
     :param tensorboard_log: The log location for tensorboard (if None, no logging)
@@ -223,6 +229,7 @@ class ADRQN(DQN):
         priority_alpha: float = 0.6,
         priority_beta: float = 0.4,
         priority_eta: float = 0.9,
+        average_tau: float = 0.0,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
         policy_kwargs: dict[str, Any] | None = None,
@@ -249,6 +256,7 @@ class ADRQN(DQN):
         exploration_fraction = check_fraction("exploration_fraction", exploration_fraction)
         exploration_initial_eps = check_fraction("exploration_initial_eps", exploration_initial_eps)
         exploration_final_eps = check_fraction("exploration_final_eps", exploration_final_eps)
+        average_tau = check_fraction("average_tau", average_tau)
         if not callable(learning_rate):  # 0 is allowed: frozen weights (the loss is still computed and logged)
             if (
                 isinstance(learning_rate, bool)
@@ -308,6 +316,7 @@ class ADRQN(DQN):
         self.priority_alpha = float(priority_alpha)
         self.priority_beta = float(priority_beta)
         self.priority_eta = float(priority_eta)
+        self.average_tau = float(average_tau)
         self._acting_state_in: RNNStates | None = None
         self._last_lstm_states: RNNStates | None = None
         self._warned_small_buffer = False
@@ -354,6 +363,14 @@ class ADRQN(DQN):
         # _setup_model only, so it sees 1 there; the attribute is ours again right after.
         n_steps, self.n_steps = self.n_steps, 1
         try:
+            given = self.policy_kwargs.get("weight_average")
+            if given is not None and bool(given) != (self.average_tau > 0):
+                raise ValueError(
+                    f"policy_kwargs['weight_average']={given!r} contradicts average_tau={self.average_tau}: the weight "
+                    "average is kept and moved when average_tau > 0 (leave weight_average out of policy_kwargs)"
+                )
+            if self.average_tau > 0:  # the policy keeps the average (saved with it), as SB3 hands use_sde to SAC's
+                self.policy_kwargs = {**self.policy_kwargs, "weight_average": True}
             super()._setup_model()
         finally:
             self.n_steps = n_steps
@@ -438,7 +455,21 @@ class ADRQN(DQN):
     def _on_step(self) -> None:
         with deferred_sigint():  # the target network is never left half-copied
             super()._on_step()
+            if self.average_tau > 0:
+                self._update_average()
             resume.on_step_done(self)
+
+    def _update_average(self) -> None:
+        """Move the greedy policy's weight average toward the online network (``average_tau``, per env step)."""
+        average_net = self.policy.q_net_average
+        assert average_net is not None  # built by the policy when average_tau > 0 (_setup_model)
+        if self.num_timesteps <= self.learning_starts:
+            average_net.load_state_dict(self.policy.q_net.state_dict())
+            return
+        tau = 1.0 - (1.0 - self.average_tau) ** self.n_envs  # one call per vector step: n_envs env steps
+        with th.no_grad():  # in-place under no_grad: the version counters move, so acting caches see the writes
+            for average, online in zip(average_net.parameters(), self.policy.q_net.parameters(), strict=True):
+                average.lerp_(online, tau)
 
     def _store_step_early(self) -> None:
         """Store the step in flight first when a callback saves in its middle (:func:`.resume.store_step_early`)."""

@@ -539,6 +539,8 @@ class RecurrentDQNPolicy(BasePolicy):
     :param dueling: Dueling Q head (value and advantage streams after the LSTM); off by default (the paper's head).
     :param lstm_kwargs: Extra keyword arguments for the ``nn.LSTM`` layers, e.g. ``dict(dropout=0.1)`` between stacked
         layers (as sb3-contrib's ``RecurrentPPO`` takes them).
+    :param weight_average: Also keep :attr:`q_net_average`, a weight average of the online network that greedy
+        (``deterministic=True``) actions come from; set by ADRQN's ``average_tau`` (which moves it).
     """
 
     q_net: RecurrentQNetwork
@@ -564,6 +566,7 @@ class RecurrentDQNPolicy(BasePolicy):
         action_lstm_hidden_size: int | None = None,
         dueling: bool = False,
         lstm_kwargs: dict[str, Any] | None = None,
+        weight_average: bool = False,
     ) -> None:
         if not isinstance(action_space, spaces.Discrete):
             raise ValueError(f"RecurrentDQNPolicy needs a Discrete action space, got {action_space}")
@@ -596,6 +599,7 @@ class RecurrentDQNPolicy(BasePolicy):
         self.action_lstm_hidden_size = action_lstm_hidden_size
         self.dueling = dueling
         self.lstm_kwargs = check_lstm_kwargs(lstm_kwargs)
+        self.weight_average = bool(weight_average)
         #: The keyword arguments of every :class:`RecurrentQNetwork` this policy builds (as SB3's ``DQNPolicy.net_args``;
         #: the features extractor is made per network).
         self.net_args: dict[str, Any] = dict(
@@ -626,6 +630,16 @@ class RecurrentDQNPolicy(BasePolicy):
         self.q_net_target = self.make_q_net()
         self.q_net_target.load_state_dict(self.q_net.state_dict())
         self.q_net_target.set_training_mode(False)
+        #: With ``weight_average``: a Polyak average of ``q_net`` that ADRQN moves after every env step
+        #: (``average_tau``) and that greedy actions come from.
+        self.q_net_average: RecurrentQNetwork | None = None
+        if self.weight_average:
+            # Built without drawing from torch's generator (its weights are the online network's anyway), so that
+            # the rest of a seeded run is the same with or without the average.
+            with th.random.fork_rng(devices=[]):
+                self.q_net_average = self.make_q_net()
+            self.q_net_average.load_state_dict(self.q_net.state_dict())
+            self.q_net_average.set_training_mode(False)
         # SB3's BasePolicy types optimizer_class as type[Optimizer], whose __init__ takes no lr (SB3 ignores it too).
         self.optimizer = self.optimizer_class(  # type: ignore[call-arg]
             self.q_net.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs
@@ -662,7 +676,8 @@ class RecurrentDQNPolicy(BasePolicy):
         :param obs: Observations ``[n_envs, ...]``.
         :param lstm_states: ``(h, c)``, each ``(n_layers, n_envs, state_size)``.
         :param episode_starts: ``[n_envs]``, 1 where the observation is the first of an episode.
-        :param deterministic: Unused (the policy is greedy; ε-exploration is the algorithm's).
+        :param deterministic: The policy is greedy either way (ε-exploration is the algorithm's); ``True`` acts with
+            the weight average when the policy keeps one (``weight_average``), ``False`` with the online network.
         :return: The actions ``[n_envs]`` and the new state.
         """
         return self._predict(obs, lstm_states, episode_starts, deterministic)
@@ -670,7 +685,9 @@ class RecurrentDQNPolicy(BasePolicy):
     def _predict(  # type: ignore[override]  # BasePolicy._predict takes no LSTM state and returns the actions only
         self, observation: PyTorchObs, lstm_states: TorchRNNStates, episode_starts: th.Tensor, deterministic: bool = True
     ) -> tuple[th.Tensor, TorchRNNStates]:
-        q_values, states = self.q_net(observation, lstm_states, episode_starts)
+        # Greedy actions come from the weight average when there is one; exploration acts with the online network.
+        net = self.q_net_average if deterministic and self.q_net_average is not None else self.q_net
+        q_values, states = net(observation, lstm_states, episode_starts)
         # The Q head has one output per action index; the env's actions start at ``action_space.start``.
         actions = q_values.argmax(dim=1).reshape(-1)
         start = int(self.action_space.start)
@@ -689,7 +706,9 @@ class RecurrentDQNPolicy(BasePolicy):
         :param observation: Observation(s), with or without the env dimension.
         :param state: ``(h, c)``, each ``(n_layers, n_envs, state_size)``; zeros when ``None``.
         :param episode_start: ``[n_envs]``, True where the observation starts an episode (state reset).
-        :param deterministic: Unused (the policy is greedy); exploration lives in ``ADRQN.predict``.
+        :param deterministic: The policy is greedy either way (exploration lives in ``ADRQN.predict``); ``True`` acts
+            with the weight average when the policy keeps one (``weight_average``). Keep it the same within an
+            episode: each network has its own state.
         :return: Actions (in the action space: from its ``start``) and the next state.
         :raises ValueError: for a ``(obs, info)`` tuple from a Gymnasium ``reset()`` (SB3's check) or an observation
             that contains NaN.
@@ -732,6 +751,7 @@ class RecurrentDQNPolicy(BasePolicy):
                 features_extractor_class=self.features_extractor_class,
                 features_extractor_kwargs=self.features_extractor_kwargs,
                 action_embedding_dim=self.action_embedding_dim,
+                weight_average=self.weight_average,
             )
         )
         return data

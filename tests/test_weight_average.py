@@ -1,0 +1,93 @@
+"""average_tau: greedy actions from a Polyak average of the online weights, the training run unchanged."""
+
+import numpy as np
+import pytest
+import torch as th
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.evaluation import evaluate_policy
+
+from sb3_adrqn import ADRQN
+from sb3_adrqn.wrappers import PrevActionWrapper
+
+
+def make_env(n_envs: int = 1):
+    return make_vec_env("FlickerCartPole-v1", n_envs=n_envs, seed=0, wrapper_class=PrevActionWrapper)
+
+
+def model(n_envs: int = 1, **kwargs) -> ADRQN:
+    return ADRQN("MlpLstmPolicy", make_env(n_envs), seed=0, learning_starts=100, **kwargs)
+
+
+def weights(net) -> list[th.Tensor]:
+    return [p.detach().clone() for p in net.parameters()]
+
+
+def test_training_run_is_the_same_with_or_without_the_average():
+    plain = model()  # each model seeds the global generators when it is built: build each just before its run
+    plain.learn(600)
+    averaged = model(average_tau=0.01)
+    averaged.learn(600)
+    assert all(th.equal(a, b) for a, b in zip(weights(plain.q_net), weights(averaged.q_net), strict=True))
+    assert plain.policy.q_net_average is None
+    assert not all(
+        th.equal(a, b) for a, b in zip(weights(averaged.q_net), weights(averaged.policy.q_net_average), strict=True)
+    )
+
+
+@pytest.mark.parametrize("n_envs", [1, 2])
+def test_the_average_copies_before_learning_and_moves_by_tau_after(n_envs):
+    agent = model(n_envs, average_tau=0.1)
+    agent.learn(40 * n_envs)  # before learning_starts: a copy of the online network
+    assert all(th.equal(a, b) for a, b in zip(weights(agent.q_net), weights(agent.policy.q_net_average), strict=True))
+    with th.no_grad():
+        for p in agent.q_net.parameters():
+            p.add_(1.0)
+    before, online = weights(agent.policy.q_net_average), weights(agent.q_net)
+    agent.num_timesteps = agent.learning_starts + 1
+    agent._update_average()
+    tau = 1 - (1 - 0.1) ** n_envs  # one update per vector step of n_envs env steps
+    for old, new, target in zip(before, weights(agent.policy.q_net_average), online, strict=True):
+        assert th.allclose(new, old + tau * (target - old), atol=1e-6)
+
+
+def test_greedy_actions_come_from_the_average_and_exploration_from_the_online_network():
+    agent = model(average_tau=0.01)
+    agent.learn(400)
+    with th.no_grad():  # make the two networks disagree: the average's head prefers action 1 everywhere
+        head = agent.policy.q_net_average.q_net[-1]
+        head.weight.zero_()
+        head.bias.copy_(th.tensor([0.0, 1.0]))
+    obs = agent.env.reset()
+    actions, _ = agent.predict(obs, deterministic=True)
+    assert actions.tolist() == [1]
+    agent.exploration_rate = 0.0
+    online_actions, _ = agent.predict(obs, deterministic=False)
+    q_values, _ = agent.q_net(agent.policy.obs_to_tensor(obs)[0], agent.q_net.initial_state(1), th.ones(1))
+    assert online_actions.tolist() == q_values.argmax(dim=1).tolist()
+    mean, _ = evaluate_policy(agent, agent.env, n_eval_episodes=2)  # evaluate_policy plays the average's actions
+    assert mean > 0
+
+
+def test_save_load_keeps_the_average(tmp_path):
+    agent = model(average_tau=0.01)
+    agent.learn(400)
+    agent.save(tmp_path / "model.zip")
+    loaded = ADRQN.load(tmp_path / "model.zip")
+    assert loaded.average_tau == 0.01 and loaded.policy.weight_average
+    assert all(
+        th.equal(a, b) for a, b in zip(weights(agent.policy.q_net_average), weights(loaded.policy.q_net_average), strict=True)
+    )
+    obs, state = agent.env.reset(), None
+    for _ in range(30):
+        a, state_a = agent.predict(obs, state=state, deterministic=True)
+        b, state_b = loaded.predict(obs, state=state, deterministic=True)
+        assert np.array_equal(a, b) and np.array_equal(state_a[0], state_b[0])
+        state = state_a
+        obs = agent.env.step(a)[0]
+
+
+def test_bad_average_settings_are_named():
+    with pytest.raises(ValueError, match="average_tau"):
+        model(average_tau=1.5)
+    with pytest.raises(ValueError, match="weight_average"):
+        model(policy_kwargs=dict(weight_average=True))
