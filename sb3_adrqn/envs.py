@@ -1,6 +1,7 @@
 """Factories for the POMDP environments: any gymnasium id through flicker and previous-action wrappers, and the
-flickering-Atari pipeline of the paper (SB3's Atari preprocessing, one frame, flicker, previous action); and
-:class:`TMaze`, a long-memory cue-recall task (``TMaze-v0``)."""
+flickering-Atari pipeline of the paper (SB3's Atari preprocessing, one frame, flicker, previous action); the
+constructors behind the registered ids (:mod:`sb3_adrqn.registration` registers them); and :class:`TMaze`, a
+long-memory cue-recall task (``TMaze-v0``)."""
 
 import functools
 from collections.abc import Callable
@@ -14,6 +15,34 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_adrqn.wrappers import BinaryToImage, FlickerObservation, PrevActionWrapper, check_flicker_prob
+
+#: CartPole's velocity entries (cart velocity, pole angular velocity), masked by ``CartPoleNoVel-v1``.
+CARTPOLE_VELOCITY_INDICES = (1, 3)
+
+
+def make_flicker(base_id: str, flicker_prob: float = 0.5, **kwargs: Any) -> gym.Env:
+    """``gym.make(base_id, **kwargs)`` inside :class:`~sb3_adrqn.wrappers.FlickerObservation`."""
+    return FlickerObservation(gym.make(base_id, **kwargs), flicker_prob=flicker_prob)
+
+
+def make_cartpole_no_velocity(**kwargs: Any) -> gym.Env:
+    """CartPole-v1 with the velocity entries zeroed (the RL Zoo's ``CartPoleNoVel-v1`` semantics)."""
+    env = gym.make("CartPole-v1", **kwargs)
+    try:  # the Zoo's own wrapper when it is installed
+        from rl_zoo3.wrappers import MaskVelocityWrapper
+
+        return MaskVelocityWrapper(env)
+    except ImportError:
+        shape = env.observation_space.shape
+        assert shape is not None  # CartPole's Box
+        mask = np.ones(shape, dtype=np.float32)
+        mask[list(CARTPOLE_VELOCITY_INDICES)] = 0.0
+        return gym.wrappers.TransformObservation(env, lambda obs: obs * mask, env.observation_space)
+
+
+def make_flicker_minatar(game: str, flicker_prob: float = 0.5, **kwargs: Any) -> gym.Env:
+    """MinAtar ``game`` (minimal action set) as a uint8 image, each frame blanked with probability ``flicker_prob``."""
+    return FlickerObservation(BinaryToImage(gym.make(f"MinAtar/{game}-v1", **kwargs)), flicker_prob=flicker_prob)
 
 
 def register_atari() -> None:

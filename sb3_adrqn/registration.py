@@ -8,43 +8,26 @@ input, not part of the POMDP: add it with ``PrevActionWrapper`` (the Zoo YAMLs d
 
 import importlib.util
 from collections.abc import Callable
-from typing import Any, cast
+from typing import cast
 
 import gymnasium as gym
-import numpy as np
 from gymnasium.envs.registration import EnvCreator
 
-from sb3_adrqn.wrappers import BinaryToImage, FlickerObservation
+# The envs' constructors live with the other env construction (sb3_adrqn.envs); this module only registers the ids.
+from sb3_adrqn.envs import CARTPOLE_VELOCITY_INDICES, make_cartpole_no_velocity, make_flicker, make_flicker_minatar
+
+__all__ = [
+    "CARTPOLE_VELOCITY_INDICES",
+    "FLICKER_IDS",
+    "MINATAR_GAMES",
+    "make_cartpole_no_velocity",
+    "make_flicker",
+    "make_flicker_minatar",
+    "register_envs",
+]
 
 FLICKER_IDS = {"FlickerCartPole-v1": "CartPole-v1", "FlickerAcrobot-v1": "Acrobot-v1"}
 MINATAR_GAMES = ("Asterix", "Breakout", "Freeway", "Seaquest", "SpaceInvaders")
-#: CartPole's velocity entries (cart velocity, pole angular velocity), masked by ``CartPoleNoVel-v1``.
-CARTPOLE_VELOCITY_INDICES = (1, 3)
-
-
-def make_flicker(base_id: str, flicker_prob: float = 0.5, **kwargs: Any) -> gym.Env:
-    """``gym.make(base_id, **kwargs)`` inside :class:`~sb3_adrqn.wrappers.FlickerObservation`."""
-    return FlickerObservation(gym.make(base_id, **kwargs), flicker_prob=flicker_prob)
-
-
-def make_cartpole_no_velocity(**kwargs: Any) -> gym.Env:
-    """CartPole-v1 with the velocity entries zeroed (the RL Zoo's ``CartPoleNoVel-v1`` semantics)."""
-    env = gym.make("CartPole-v1", **kwargs)
-    try:  # the Zoo's own wrapper when it is installed
-        from rl_zoo3.wrappers import MaskVelocityWrapper
-
-        return MaskVelocityWrapper(env)
-    except ImportError:
-        shape = env.observation_space.shape
-        assert shape is not None  # CartPole's Box
-        mask = np.ones(shape, dtype=np.float32)
-        mask[list(CARTPOLE_VELOCITY_INDICES)] = 0.0
-        return gym.wrappers.TransformObservation(env, lambda obs: obs * mask, env.observation_space)
-
-
-def make_flicker_minatar(game: str, flicker_prob: float = 0.5, **kwargs: Any) -> gym.Env:
-    """MinAtar ``game`` (minimal action set) as a uint8 image, each frame blanked with probability ``flicker_prob``."""
-    return FlickerObservation(BinaryToImage(gym.make(f"MinAtar/{game}-v1", **kwargs)), flicker_prob=flicker_prob)
 
 
 def _entry_point(make: Callable[..., gym.Env]) -> EnvCreator:
