@@ -105,29 +105,43 @@ def input_projection(lstm: nn.LSTM, features: th.Tensor) -> th.Tensor:
     return F.linear(features, lstm_weight(lstm, "weight_ih_l0"), lstm_weight(lstm, "bias_ih_l0") if lstm.bias else None)
 
 
+def layer_weights(lstm: nn.LSTM, layer: int) -> tuple[th.Tensor, th.Tensor, th.Tensor | None, th.Tensor | None]:
+    """``(w_ih, w_hh, b_ih, b_hh)`` of one layer of ``lstm``, in ``th.lstm_cell``'s order (biases ``None`` without)."""
+    biases = (lstm_weight(lstm, f"bias_ih_l{layer}"), lstm_weight(lstm, f"bias_hh_l{layer}")) if lstm.bias else (None, None)
+    return lstm_weight(lstm, f"weight_ih_l{layer}"), lstm_weight(lstm, f"weight_hh_l{layer}"), *biases
+
+
+def upper_layers_step(
+    lstm: nn.LSTM, first: tuple[th.Tensor, th.Tensor], state: TorchRNNStates
+) -> tuple[th.Tensor, TorchRNNStates]:
+    """
+    The rest of one time step of ``lstm`` once its first layer has stepped: the layers above through
+    ``th.lstm_cell``, each on the output of the one below.
+
+    :param first: The first layer's new ``(h, c)``, each ``[B, H]``.
+    :param state: The state before the step, ``(h, c)``, each ``(n_layers, B, H)``.
+    :return: The top layer's output ``[B, H]`` and the new state.
+    """
+    h, c = state
+    layer_h, layer_c = first
+    hs, cs = [layer_h], [layer_c]
+    for layer in range(1, lstm.num_layers):
+        layer_h, layer_c = th.lstm_cell(layer_h, (h[layer], c[layer]), *layer_weights(lstm, layer))
+        hs.append(layer_h)
+        cs.append(layer_c)
+    return layer_h, (th.stack(hs), th.stack(cs))
+
+
 def step_from_projection(lstm: nn.LSTM, projection: th.Tensor, state: TorchRNNStates) -> tuple[th.Tensor, TorchRNNStates]:
     """
     One time step of ``lstm`` given its first layer's input projection ``[B, 4H]``: the first layer through
-    :func:`first_layer_step`, the layers above through ``th.lstm_cell``, as the uncached acting step does.
+    :func:`first_layer_step`, the layers above as the uncached acting step does (:func:`upper_layers_step`).
 
     :param state: ``(h, c)``, each ``(n_layers, B, H)``.
     :return: The top layer's output ``[B, H]`` and the new state.
     """
     h, c = state
-    layer_h, layer_c = first_layer_step(lstm, projection, (h[0], c[0]))
-    hs, cs = [layer_h], [layer_c]
-    for layer in range(1, lstm.num_layers):
-        layer_h, layer_c = th.lstm_cell(
-            layer_h,
-            (h[layer], c[layer]),
-            lstm_weight(lstm, f"weight_ih_l{layer}"),
-            lstm_weight(lstm, f"weight_hh_l{layer}"),
-            lstm_weight(lstm, f"bias_ih_l{layer}") if lstm.bias else None,
-            lstm_weight(lstm, f"bias_hh_l{layer}") if lstm.bias else None,
-        )
-        hs.append(layer_h)
-        cs.append(layer_c)
-    return layer_h, (th.stack(hs), th.stack(cs))
+    return upper_layers_step(lstm, first_layer_step(lstm, projection, (h[0], c[0])), state)
 
 
 def first_layer_step(lstm: nn.LSTM, projection: th.Tensor, state: TorchRNNStates) -> tuple[th.Tensor, th.Tensor]:

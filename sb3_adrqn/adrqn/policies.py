@@ -18,7 +18,13 @@ from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 from torch.nn.utils.rnn import pack_padded_sequence
 
-from sb3_adrqn.adrqn.acting_cache import InputProjectionCache, input_projection, step_from_projection
+from sb3_adrqn.adrqn.acting_cache import (
+    InputProjectionCache,
+    input_projection,
+    layer_weights,
+    step_from_projection,
+    upper_layers_step,
+)
 from sb3_adrqn.common.torch_layers import ActionObservationExtractor, PaperCNN, split_observation_space
 from sb3_adrqn.common.type_aliases import RNNStates, SequenceBatch, TorchRNNStates
 from sb3_adrqn.common.wrappers import PREV_ACTION_KEY
@@ -207,9 +213,16 @@ class RecurrentQNetwork(BaseModel):
         The inputs of the streams for a batch of observations ``[N, ...]``: ``[obs | action]`` features for the one
         LSTM of ADRQN (observation features only for DRQN), the two parts apart for DDRQN's two LSTMs.
         """
+        return self._preprocessed_features(self._preprocess(obs))
+
+    def _preprocess(self, obs: PyTorchObs) -> PyTorchObs:
+        """SB3's ``preprocess_obs`` for this network (what ``extract_features`` does before the extractor)."""
+        return preprocess_obs(obs, self.observation_space, normalize_images=self.normalize_images)
+
+    def _preprocessed_features(self, preprocessed: PyTorchObs) -> StreamFeatures:
+        """:meth:`_stream_features` of observations already preprocessed."""
         if self.action_lstm is None:
-            return (self.extract_features(obs, self.features_extractor),)
-        preprocessed = preprocess_obs(obs, self.observation_space, normalize_images=self.normalize_images)
+            return (self.features_extractor(preprocessed),)
         obs_features, action_features = self.features_extractor.streams(preprocessed)
         assert action_features is not None  # the decoupled variant embeds the previous action (checked at construction)
         return obs_features, action_features
@@ -228,9 +241,10 @@ class RecurrentQNetwork(BaseModel):
         keep = (1.0 - episode_starts.float()).view(1, -1, 1)
         states = self._split_state((lstm_states[0] * keep, lstm_states[1] * keep))
         assert states is not None
-        step = self._cached_step(obs, states) if self._acting_cache_applies() else None
+        preprocessed = self._preprocess(obs)  # once per step, for the cached and the plain step alike
+        step = self._cached_step(obs, preprocessed, states) if self._acting_cache_applies() else None
         if step is None:
-            features = tuple(part.unsqueeze(1) for part in self._stream_features(obs))
+            features = tuple(part.unsqueeze(1) for part in self._preprocessed_features(preprocessed))
             latent, new_states = self._recurrent(features, states)
             assert latent is not None
             latent = latent.squeeze(1)
@@ -252,14 +266,18 @@ class RecurrentQNetwork(BaseModel):
             and all(_steps_as_cells(lstm) for lstm in self._lstms())
         )
 
-    def _cached_step(self, obs: PyTorchObs, states: StreamStates) -> tuple[th.Tensor, StreamStates] | None:
+    def _cached_step(
+        self, obs: PyTorchObs, preprocessed: PyTorchObs, states: StreamStates
+    ) -> tuple[th.Tensor, StreamStates] | None:
         """
         The acting step with the first LSTM layer's input projections of recurring inputs looked up: blank
         observations (per previous action) and, in DDRQN, the action stream's input. ``None`` when no input of this
         step recurs (the plain step is then as fast).
+
+        :param obs: The raw observations (the previous action's index keys the cached rows).
+        :param preprocessed: The same, preprocessed (:meth:`_preprocess`).
         """
         extractor = self.features_extractor
-        preprocessed = preprocess_obs(obs, self.observation_space, normalize_images=self.normalize_images)
         blank = extractor.blank_rows(preprocessed)
         decoupled = self.action_lstm is not None
         n_envs, n_blank = blank.shape[0], int(blank.sum())
@@ -274,22 +292,20 @@ class RecurrentQNetwork(BaseModel):
             actions = cast(dict[str, th.Tensor], obs)[PREV_ACTION_KEY].reshape(n_envs).long()
         lstms = self._lstms()
 
-        def coupled_input(rows: PyTorchObs) -> th.Tensor:  # what the observation stream's LSTM takes
-            return extractor.streams(rows)[0] if decoupled else extractor(rows)
+        def blank_projection(i: int) -> th.Tensor:  # the observation stream's projection of the i-th blank row
+            return input_projection(lstms[0], self._preprocessed_features(_row(preprocessed, int(blank_index[i])))[0])
 
         # The observation stream: blank rows looked up, the others projected as one batch.
+        blank_index = blank.nonzero().flatten()
         obs_keys = th.full_like(actions, -1) if decoupled else actions
-        blank_rows = _select_rows(preprocessed, blank)
-        if n_blank == n_envs:
-            projection = cache.rows(0, obs_keys, lambda i: input_projection(lstms[0], coupled_input(_row(blank_rows, i))))
+        cached = cache.rows(0, obs_keys[blank_index], blank_projection) if n_blank else None
+        if cached is not None and n_blank == n_envs:
+            projection = cached
         else:
-            projection = input_projection(lstms[0], coupled_input(_select_rows(preprocessed, ~blank)))
-            if n_blank:
-                cached = cache.rows(
-                    0, obs_keys[blank], lambda i: input_projection(lstms[0], coupled_input(_row(blank_rows, i)))
-                )
+            projection = input_projection(lstms[0], self._preprocessed_features(_select_rows(preprocessed, ~blank))[0])
+            if cached is not None:
                 full = projection.new_empty(n_envs, projection.shape[1])
-                full[~blank], full[blank] = projection, cached
+                full[~blank], full[blank_index] = projection, cached
                 projection = full
         projections = [projection]
         if decoupled:  # DDRQN's action stream: its input is the previous action alone, at every step
@@ -495,22 +511,9 @@ def _lstm_step(lstm: nn.LSTM, features: th.Tensor, state: TorchRNNStates) -> tup
     is the acting step; no process-wide setting is touched for it (docs/benchmarks.md, "LSTM kernels").
     """
     h, c = state
-    layer_input, hs, cs = features, [], []
-    for layer in range(lstm.num_layers):
-        bias_ih = getattr(lstm, f"bias_ih_l{layer}") if lstm.bias else None
-        bias_hh = getattr(lstm, f"bias_hh_l{layer}") if lstm.bias else None
-        h_layer, c_layer = th.lstm_cell(
-            layer_input,
-            (h[layer], c[layer]),
-            getattr(lstm, f"weight_ih_l{layer}"),
-            getattr(lstm, f"weight_hh_l{layer}"),
-            bias_ih,
-            bias_hh,
-        )
-        hs.append(h_layer)
-        cs.append(c_layer)
-        layer_input = h_layer
-    return layer_input.unsqueeze(1), (th.stack(hs), th.stack(cs))
+    first = th.lstm_cell(features, (h[0], c[0]), *layer_weights(lstm, 0))
+    output, new_state = upper_layers_step(lstm, first, state)
+    return output.unsqueeze(1), new_state
 
 
 class RecurrentDQNPolicy(BasePolicy):
