@@ -38,6 +38,8 @@ from typing import Any, cast
 
 import numpy as np
 
+from sb3_adrqn.common.atomic import write_text_atomic
+
 ROOT = Path(__file__).resolve().parent.parent
 #: Where the report goes by default: ``docs/results.md`` and ``docs/figures/`` of this repository.
 DOCS = ROOT / "docs"
@@ -86,12 +88,11 @@ class JobsReport:
 
 
 def write_json_atomic(path: str | Path, data: Any) -> None:
-    """Write ``data`` as JSON to ``path`` through a temporary file and ``os.replace`` (never half-written)."""
+    """Write ``data`` as JSON to ``path`` (its folder made if needed) with the package's atomic write (never
+    half-written; :func:`~sb3_adrqn.common.atomic.write_text_atomic`)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(data, indent=1, default=_json_default))
-    os.replace(tmp, path)
+    write_text_atomic(path, json.dumps(data, indent=1, default=_json_default))
 
 
 def _json_default(value: Any) -> Any:

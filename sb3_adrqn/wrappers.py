@@ -5,24 +5,7 @@ flickering frames), :class:`PrevActionWrapper` (the ``a_{t-1}`` of each ``(a_{t-
 :class:`BinaryToImage` (MinAtar's boolean frames as images), with the observation keys they use.
 """
 
-from sb3_adrqn.common.wrappers import (
-    OBS_KEY,
-    PREV_ACTION_KEY,
-    PREV_REWARD_KEY,
-    BinaryToImage,
-    FlickerObservation,
-    PrevActionWrapper,
-    check_flicker_prob,
-    check_probability,
-)
+from sb3_adrqn.common import wrappers as _common
+from sb3_adrqn.common.wrappers import *  # noqa: F403  (every name of sb3_adrqn.common.wrappers.__all__)
 
-__all__ = [
-    "OBS_KEY",
-    "PREV_ACTION_KEY",
-    "PREV_REWARD_KEY",
-    "BinaryToImage",
-    "FlickerObservation",
-    "PrevActionWrapper",
-    "check_flicker_prob",
-    "check_probability",
-]
+__all__ = list(_common.__all__)
