@@ -21,9 +21,11 @@ from collections import defaultdict
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
+from gymnasium import spaces
 
-from sb3_adrqn.suite import Job, run_jobs, zoo_schedule
+from sb3_adrqn.suite import ZOO_DQN_ENTRY, Job, run_jobs, zoo_hyperparams, zoo_schedule
 
 RESULTS = Path(__file__).resolve().parent / "results" / "defaults_sweep.jsonl"
 ENVS = ("CartPoleNoVel-v1", "FlickerCartPole-v1")
@@ -73,21 +75,8 @@ CONFIGS: dict[str, dict[str, Any]] = {
 #: CartPoleNoVel does; the evaluations use the training statistics). Run them on ``CartPole-v1`` too (``--envs``) to
 #: see the fully observed task. ``"_averages"``: also evaluate Polyak averages of the online weights (weight
 #: averaging, Nikishin et al. 2018), ``average ← (1 - τ) average + τ online`` after every env step once learning
-#: starts, one per τ, beside the online network in the same run.
-DQN_ZOO = dict(  # the RL Zoo's tuned dqn.yml entry for CartPole-v1
-    _algo="dqn",
-    learning_rate=2.3e-3,
-    batch_size=64,
-    buffer_size=100_000,
-    learning_starts=1_000,
-    gamma=0.99,
-    target_update_interval=10,
-    train_freq=256,
-    gradient_steps=128,
-    exploration_fraction=0.16,
-    exploration_final_eps=0.04,
-    policy_kwargs={"net_arch": [256, 256]},
-)
+#: starts, one per τ, beside the online network in the same run. ``"_zoo_entry"``: start from that RL Zoo entry
+#: (``dqn-zoo``: the Zoo's tuned CartPole-v1 DQN, read from rl_zoo3's ``dqn.yml``); the other keys override it.
 CONFIGS.update(
     {
         "blank-flag": {"_blank_flag": True},
@@ -95,16 +84,14 @@ CONFIGS.update(
         "vecnormalize": {"_vecnormalize": True},
         "averages": {"_averages": [0.002, 0.0005]},
         "zoo-averages": {**CONFIGS["zoo"], "_averages": [0.002, 0.0005]},
-        "dqn-zoo": DQN_ZOO,
-        "dqn-zoo-64": {**DQN_ZOO, "policy_kwargs": {"net_arch": [64]}},
+        "dqn-zoo": {"_algo": "dqn", "_zoo_entry": list(ZOO_DQN_ENTRY)},
+        "dqn-zoo-64": {"_algo": "dqn", "_zoo_entry": list(ZOO_DQN_ENTRY), "policy_kwargs": {"net_arch": [64]}},
     }
 )
 
 
 def make_run_env(env_id: str, spec: dict[str, Any]) -> Any:
     """One env as a run of ``spec`` sees it: the blank flag if asked, the previous action unless SB3 DQN runs."""
-    import gymnasium as gym
-
     import sb3_adrqn  # noqa: F401  (registers the ids)
     from sb3_adrqn.wrappers import PrevActionWrapper
 
@@ -114,25 +101,16 @@ def make_run_env(env_id: str, spec: dict[str, Any]) -> Any:
     return env if spec.get("_algo") == "dqn" else PrevActionWrapper(env)
 
 
-class BlankFlag:
+class BlankFlag(gym.ObservationWrapper):
     """``"_blank_flag"``: the observation with a last feature, 1.0 where every value of it is zero (a blank frame)."""
 
-    def __new__(cls, env: Any) -> Any:
-        import gymnasium as gym
-        from gymnasium import spaces
+    def __init__(self, env: gym.Env) -> None:
+        super().__init__(env)
+        low, high = env.observation_space.low, env.observation_space.high
+        self.observation_space = spaces.Box(np.append(low, 0).astype(np.float32), np.append(high, 1).astype(np.float32))
 
-        class _BlankFlag(gym.ObservationWrapper):
-            def __init__(self, env: gym.Env) -> None:
-                super().__init__(env)
-                low, high = env.observation_space.low, env.observation_space.high
-                self.observation_space = spaces.Box(
-                    np.append(low, 0).astype(np.float32), np.append(high, 1).astype(np.float32)
-                )
-
-            def observation(self, obs: np.ndarray) -> np.ndarray:
-                return np.append(obs, float(not np.any(obs))).astype(np.float32)
-
-        return _BlankFlag(env)
+    def observation(self, obs: np.ndarray) -> np.ndarray:
+        return np.append(obs, float(not np.any(obs))).astype(np.float32)
 
 
 def greedy_returns(model: Any, env_id: str, seed: int, episodes: int, spec: Any = None, normalize: Any = None) -> list[float]:
@@ -173,6 +151,10 @@ def run_one(env_id: str, seed: int, name: str, kwargs: dict[str, Any], timesteps
     from sb3_adrqn import ADRQN
 
     settings = {k: v for k, v in kwargs.items() if not k.startswith("_")}
+    if "_zoo_entry" in kwargs:  # an RL Zoo entry, read from rl_zoo3's files; the candidate's own keys win
+        zoo, _, _ = zoo_hyperparams(tuple(kwargs["_zoo_entry"]))
+        zoo.pop("policy")
+        settings = {**zoo, **settings}
     if isinstance(settings.get("learning_rate"), str):
         settings["learning_rate"] = zoo_schedule(settings["learning_rate"])
     env: Any = make_vec_env(lambda: make_run_env(env_id, kwargs), n_envs=1, seed=seed)

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 from _report import write_section  # benchmarks/ is on sys.path when run as a script
 
-from sb3_adrqn.suite import Job, run_jobs
+from sb3_adrqn.suite import ZOO_DQN_ENTRY, Job, run_jobs, zoo_hyperparams
 
 RESULTS = Path(__file__).resolve().parent.parent / "docs" / "results.md"
 SECTION = "flicker-cartpole"
@@ -47,24 +47,9 @@ def run_one(job):
         return algo, seed, res["mean_reward"], res["std_reward"], time.time() - start
     env = make_flicker_env("CartPole-v1", flicker_prob=flicker, seed=seed, prev_action=False)
     eval_env = make_flicker_env("CartPole-v1", flicker_prob=flicker, seed=seed + 10_000, prev_action=False)
-    if algo == "dqn":  # RL Zoo's CartPole-v1 DQN hyperparameters
-        model = DQN(
-            "MlpPolicy",
-            env,
-            learning_rate=2.3e-3,
-            batch_size=64,
-            buffer_size=100_000,
-            learning_starts=1000,
-            gamma=0.99,
-            target_update_interval=10,
-            train_freq=256,
-            gradient_steps=128,
-            exploration_fraction=0.16,
-            exploration_final_eps=0.04,
-            policy_kwargs=dict(net_arch=[256, 256]),
-            seed=seed,
-            device="cpu",
-        )
+    if algo == "dqn":  # the RL Zoo's tuned CartPole-v1 DQN entry, read from rl_zoo3's dqn.yml
+        zoo, _, _ = zoo_hyperparams(ZOO_DQN_ENTRY)
+        model = DQN(zoo.pop("policy"), env, **zoo, seed=seed, device="cpu")
     else:  # RecurrentPPO, sb3-contrib defaults with a 64-unit LSTM
         model = RecurrentPPO(
             "MlpLstmPolicy",

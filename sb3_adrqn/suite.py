@@ -335,6 +335,8 @@ class Algo:
 
 #: The RL Zoo entry that ``rppo_zoo`` reads from rl_zoo3's shipped ``hyperparams/ppo_lstm.yml``.
 ZOO_ENTRY = ("ppo_lstm.yml", "CartPoleNoVel-v1")
+#: The RL Zoo's tuned DQN entry for CartPole-v1 (``hyperparams/dqn.yml``), the reference of the CartPole benchmarks.
+ZOO_DQN_ENTRY = ("dqn.yml", "CartPole-v1")
 
 ALGOS: dict[str, Algo] = {
     algo.name: algo
@@ -395,7 +397,9 @@ def zoo_hyperparams(entry: tuple[str, str] = ZOO_ENTRY) -> tuple[dict[str, Any],
 
     spec = importlib.util.find_spec("rl_zoo3")
     if spec is None or not spec.submodule_search_locations:
-        raise ImportError("rppo_zoo reads rl_zoo3's hyperparameter files: pip install 'sb3-adrqn[zoo]'")
+        raise ImportError(
+            f"the RL Zoo entry {entry} is read from rl_zoo3's hyperparameter files: pip install 'sb3-adrqn[zoo]'"
+        )
     path = Path(next(iter(spec.submodule_search_locations))) / "hyperparams" / entry[0]
     hyperparams = dict(yaml.safe_load(path.read_text())[entry[1]])
     for unsupported in ("frame_stack", "env_wrapper", "vec_env_wrapper", "callback", "env_kwargs"):
