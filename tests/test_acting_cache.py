@@ -41,10 +41,9 @@ def make_policy(action_input: str, image: bool, n_lstm_layers: int = 1, seed: in
     )
 
 
-def flickering_steps(policy: RecurrentDQNPolicy, n_steps: int, n_envs: int, seed: int = 1) -> list:
+def flickering_steps(obs_space: spaces.Space, n_steps: int, n_envs: int, seed: int = 1) -> list:
     """Observation tensors of a flickering episode stream: each row blank with probability 0.5."""
     rng = np.random.default_rng(seed)
-    obs_space = policy.observation_space
     inner = obs_space[OBS_KEY] if isinstance(obs_space, spaces.Dict) else obs_space
     steps = []
     for _ in range(n_steps):
@@ -103,7 +102,7 @@ def test_first_layer_step_is_lstm_cell_bit_for_bit():
 def test_cached_step_is_the_plain_step_bit_for_bit_with_one_env(action_input, image):
     q_net = make_policy(action_input, image).q_net
     q_net.set_training_mode(False)
-    steps = flickering_steps(q_net_policy(q_net), 80, n_envs=1)
+    steps = flickering_steps(q_net.observation_space, 80, n_envs=1)
     plain = unroll(plain_copy(q_net), steps, 1)
     cached = unroll(q_net, steps, 1)
     assert_same(cached, plain)
@@ -111,17 +110,10 @@ def test_cached_step_is_the_plain_step_bit_for_bit_with_one_env(action_input, im
     assert len(q_net.acting_cache) <= 2 * N_ACTIONS
 
 
-def q_net_policy(q_net: RecurrentQNetwork):
-    class Spaces:  # what flickering_steps reads
-        observation_space = q_net.observation_space
-
-    return Spaces
-
-
 def test_cached_step_with_stacked_layers_is_bit_for_bit():
     q_net = make_policy("coupled", image=False, n_lstm_layers=2).q_net
     q_net.set_training_mode(False)
-    steps = flickering_steps(q_net_policy(q_net), 60, n_envs=1)
+    steps = flickering_steps(q_net.observation_space, 60, n_envs=1)
     assert_same(unroll(q_net, steps, 1), unroll(plain_copy(q_net), steps, 1))
     assert q_net.acting_cache.hits > 0
 
@@ -131,7 +123,7 @@ def test_cached_step_with_several_envs_agrees_to_rounding(action_input):
     # With several envs the non-blank rows are projected as a smaller batch, whose rounding BLAS may choose otherwise.
     q_net = make_policy(action_input, image=True).q_net
     q_net.set_training_mode(False)
-    steps = flickering_steps(q_net_policy(q_net), 60, n_envs=5)
+    steps = flickering_steps(q_net.observation_space, 60, n_envs=5)
     for a, b in zip(unroll(q_net, steps, 5), unroll(plain_copy(q_net), steps, 5), strict=True):
         for x, y in zip(a, b, strict=True):
             assert th.allclose(x, y, rtol=1e-5, atol=1e-6)
@@ -142,7 +134,7 @@ def test_cache_follows_every_parameter_write():
     """Optimizer steps, load_state_dict, in-place writes: the next step sees the new weights, bit for bit."""
     policy = make_policy("coupled", image=True)
     q_net = policy.q_net
-    steps = flickering_steps(q_net_policy(q_net), 30, n_envs=1)
+    steps = flickering_steps(q_net.observation_space, 30, n_envs=1)
 
     def check():
         q_net.set_training_mode(False)
@@ -208,7 +200,7 @@ def test_cache_is_exact_through_training_with_soft_target_updates():
 
 def test_no_cache_with_gradient_or_previous_reward():
     q_net = make_policy("coupled", image=False).q_net
-    steps = flickering_steps(q_net_policy(q_net), 10, n_envs=1)
+    steps = flickering_steps(q_net.observation_space, 10, n_envs=1)
     state = q_net.initial_state(1)
     for obs, starts in steps:  # with gradient (e.g. a saliency map): the plain step
         q_net(obs, state, starts)
