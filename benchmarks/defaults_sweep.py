@@ -3,8 +3,9 @@
     python benchmarks/defaults_sweep.py --configs base zoo fqi-mid --seeds 0 1            # CartPoleNoVel + Flicker
     python benchmarks/defaults_sweep.py --report-only                                      # the table again
 
-Each run trains ``ADRQN("MlpLstmPolicy", env, seed=seed, **CONFIGS[name])`` (the class defaults plus the candidate's
-changes; the previous action through ``PrevActionWrapper``) for ``--timesteps`` steps, and every ``--eval-freq`` steps
+Each run trains ``ADRQN("MlpLstmPolicy", env, seed=seed, **{**DEFAULTS_0_2, **CONFIGS[name]})`` (the class defaults
+of 0.2.0, which the sweep was made to replace, plus the candidate's changes; ``defaults-0.3`` spells out 0.3.0's; the
+previous action through ``PrevActionWrapper``) for ``--timesteps`` steps, and every ``--eval-freq`` steps
 plays ``--eval-episodes`` greedy episodes (``deterministic=True``, the LSTM state carried and reset per episode), the
 ``i``-th on a fresh env reset with seed ``10_000 + seed + i``. The table shows per candidate and task the mean over
 seeds of the final evaluation, of the last three, of the best, and the wall time. Finished runs are skipped on a rerun
@@ -25,15 +26,23 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from sb3_adrqn.suite import ZOO_DQN_ENTRY, Job, run_jobs, zoo_hyperparams, zoo_schedule
+from sb3_adrqn.suite import DEFAULTS_0_2, ZOO_DQN_ENTRY, Job, run_jobs, zoo_hyperparams, zoo_schedule
 
 RESULTS = Path(__file__).resolve().parent / "results" / "defaults_sweep.jsonl"
 ENVS = ("CartPoleNoVel-v1", "FlickerCartPole-v1")
-#: The candidates: keyword arguments on top of the class defaults. ``"lin_<x>"`` learning rates decay linearly to 0.
+#: The candidates: keyword arguments on top of the 0.2.0 class defaults (``DEFAULTS_0_2``). ``"lin_<x>"`` learning rates decay linearly to 0.
 #: The "fqi" schedules train in phases (``gradient_steps`` updates every ``train_freq`` steps) against a target copied
 #: once per phase, like the RL Zoo's tuned DQN/QR-DQN CartPole entries ("zoo" is their schedule).
 CONFIGS: dict[str, dict[str, Any]] = {
     "base": {},
+    # The class defaults of 0.3.0, chosen from this sweep and the suite: updates in phases and the weight average.
+    "defaults-0.3": {
+        "batch_size": 64,
+        "train_freq": 256,
+        "gradient_steps": 128,
+        "target_update_interval": 256,
+        "average_tau": 0.0005,
+    },
     "g98": {"gamma": 0.98},
     "lindecay": {"learning_rate": "lin_1e-3"},
     "dueling": {"policy_kwargs": {"dueling": True}},
@@ -84,8 +93,21 @@ CONFIGS.update(
         "vecnormalize": {"_vecnormalize": True},
         "averages": {"_averages": [0.002, 0.0005]},
         "zoo-averages": {**CONFIGS["zoo"], "_averages": [0.002, 0.0005]},
+        "mdqn": {"munchausen": True, "_averages": [0.0005]},
+        "n5": {"n_steps": 5},
+        "lstm128": {"policy_kwargs": {"lstm_hidden_size": 128}},
+        "lr3e-4": {"learning_rate": 3e-4},
+        "mdqn-zoo": {**CONFIGS["zoo"], "munchausen": True, "_averages": [0.0005]},
         "dqn-zoo": {"_algo": "dqn", "_zoo_entry": list(ZOO_DQN_ENTRY)},
         "dqn-zoo-64": {"_algo": "dqn", "_zoo_entry": list(ZOO_DQN_ENTRY), "policy_kwargs": {"net_arch": [64]}},
+        # A hand-made memory for flickering CartPole: a blank frame is replaced by the last frame seen (a memoryless
+        # DQN on top of it; the ceiling of "hold the last observation", without learning any memory).
+        "dqn-zoo-64-hold": {
+            "_algo": "dqn",
+            "_zoo_entry": list(ZOO_DQN_ENTRY),
+            "policy_kwargs": {"net_arch": [64]},
+            "_hold_last": True,
+        },
     }
 )
 
@@ -98,6 +120,8 @@ def make_run_env(env_id: str, spec: dict[str, Any]) -> Any:
     env = gym.make(env_id)
     if spec.get("_blank_flag"):
         env = BlankFlag(env)
+    if spec.get("_hold_last"):
+        env = HoldLastFrame(env)
     return env if spec.get("_algo") == "dqn" else PrevActionWrapper(env)
 
 
@@ -113,10 +137,38 @@ class BlankFlag(gym.ObservationWrapper):
         return np.append(obs, float(not np.any(obs))).astype(np.float32)
 
 
-def greedy_returns(model: Any, env_id: str, seed: int, episodes: int, spec: Any = None, normalize: Any = None) -> list[float]:
+class HoldLastFrame(gym.ObservationWrapper):
+    """``"_hold_last"``: a blank observation (all zeros) is replaced by the last one that was not (zeros before any)."""
+
+    def __init__(self, env: gym.Env) -> None:
+        super().__init__(env)
+        self._last = np.zeros(env.observation_space.shape, dtype=np.float32)
+
+    def reset(self, **kwargs: Any) -> Any:
+        self._last = np.zeros_like(self._last)
+        return super().reset(**kwargs)
+
+    def observation(self, obs: np.ndarray) -> np.ndarray:
+        if np.any(obs):
+            self._last = np.asarray(obs, dtype=np.float32)
+        return self._last.copy()
+
+
+def greedy_returns(
+    model: Any,
+    env_id: str,
+    seed: int,
+    episodes: int,
+    spec: Any = None,
+    normalize: Any = None,
+    record: list[Any] | None = None,
+    ends: list[str] | None = None,
+) -> list[float]:
     """
     ``episodes`` greedy episodes, the ``i``-th on a fresh reset with seed ``seed + i``, the LSTM state carried (a run
-    of ``spec``'s env; ``normalize``: a ``VecNormalize`` whose statistics normalise the observations).
+    of ``spec``'s env; ``normalize``: a ``VecNormalize`` whose statistics normalise the observations). ``record``: a
+    list that gets the (normalised) observations of the first episode, one per step. ``ends``: a list that gets how
+    each episode ended (:func:`episode_end`).
     """
     env = make_run_env(env_id, spec or {})
     recurrent = (spec or {}).get("_algo") != "dqn"
@@ -128,6 +180,8 @@ def greedy_returns(model: Any, env_id: str, seed: int, episodes: int, spec: Any 
             batch = {k: np.asarray(v)[None] for k, v in obs.items()} if isinstance(obs, dict) else np.asarray(obs)[None]
             if normalize is not None:
                 batch = normalize.normalize_obs(batch)
+            if record is not None and episode == 0:
+                record.append(batch)
             if recurrent:
                 action, state = model.predict(batch, state, start, deterministic=True)
             else:
@@ -137,7 +191,54 @@ def greedy_returns(model: Any, env_id: str, seed: int, episodes: int, spec: Any 
             total += float(reward)
             done = terminated or truncated
         returns.append(total)
+        if ends is not None:
+            ends.append(episode_end(env, truncated))
     return returns
+
+
+def episode_end(env: gym.Env, truncated: bool) -> str:
+    """
+    How an episode ended: ``"limit"`` (time limit), and on CartPole's tasks ``"position"`` (the cart left the track,
+    ``|x| > 2.4``) or ``"angle"`` (the pole fell); ``"terminal"`` otherwise.
+    """
+    if truncated:
+        return "limit"
+    core = env.unwrapped
+    if hasattr(core, "x_threshold") and getattr(core, "state", None) is not None:
+        return "position" if abs(float(core.state[0])) > core.x_threshold else "angle"
+    return "terminal"
+
+
+def probe_q_values(model: Any, probe: list[Any]) -> np.ndarray:
+    """
+    The online network's Q-values ``[T, n_actions]`` (unrescaled: in return units) along a recorded episode, from a
+    zero state at its first step and carried along it, as acting carries it (one sequence pass, no gradient).
+    """
+    import torch as th
+
+    first = probe[0]
+    if isinstance(first, dict):
+        obs: Any = {k: th.as_tensor(np.concatenate([p[k] for p in probe]), dtype=th.float32)[None] for k in first}
+    else:
+        obs = th.as_tensor(np.concatenate(probe), dtype=th.float32)[None]
+    with th.no_grad():
+        q = model._unrescale(model.q_net.q_values_sequence(obs))
+    return q[0].cpu().numpy()
+
+
+def policy_change(model: Any, probe: list[Any], before: np.ndarray) -> dict[str, float]:
+    """
+    How much the greedy policy moved since ``before`` (the Q-values of ``probe`` at the previous evaluation):
+    ``churn``, the fraction of the probe's steps whose greedy action changed, and ``gap``, the median action gap
+    ``max_a Q - second best`` now, in return units, beside ``q``, the median greedy value.
+    """
+    now = probe_q_values(model, probe)
+    top2 = np.sort(now, axis=1)[:, -2:]
+    return dict(
+        churn=float(np.mean(now.argmax(axis=1) != before.argmax(axis=1))),
+        gap=float(np.median(top2[:, 1] - top2[:, 0])),
+        q=float(np.median(top2[:, 1])),
+    )
 
 
 def run_one(env_id: str, seed: int, name: str, kwargs: dict[str, Any], timesteps: int, eval_freq: int, episodes: int):
@@ -151,6 +252,8 @@ def run_one(env_id: str, seed: int, name: str, kwargs: dict[str, Any], timesteps
     from sb3_adrqn import ADRQN
 
     settings = {k: v for k, v in kwargs.items() if not k.startswith("_")}
+    if kwargs.get("_algo") != "dqn":  # candidates on top of the 0.2.0 class defaults (the sweep's baseline)
+        settings = {**DEFAULTS_0_2, **settings}
     if "_zoo_entry" in kwargs:  # an RL Zoo entry, read from rl_zoo3's files; the candidate's own keys win
         zoo, _, _ = zoo_hyperparams(tuple(kwargs["_zoo_entry"]))
         zoo.pop("policy")
@@ -168,6 +271,9 @@ def run_one(env_id: str, seed: int, name: str, kwargs: dict[str, Any], timesteps
         model = ADRQN("MlpLstmPolicy", env, seed=seed, device="cpu", **settings)
     curve: list[float] = []
     eval_seconds = [0.0]
+    probe: list[Any] = []  # the last evaluation's first episode and the Q-values it had then
+    changes: list[dict[str, float]] = []
+    ends: list[dict[str, int]] = []  # per evaluation: how many of its episodes ended how
     # "_averages": Polyak averages of the online network's weights, one per rate, evaluated beside it (they do not
     # act in training, and their evaluations draw no training randomness: the run itself is unchanged).
     averages = {float(tau): copy.deepcopy(model.q_net) for tau in kwargs.get("_averages", ())}
@@ -195,8 +301,16 @@ def run_one(env_id: str, seed: int, name: str, kwargs: dict[str, Any], timesteps
                 for tau, net in averages.items():
                     net.set_training_mode(False)
                     average_curves[str(tau)].append(averaged_return(net))
-                returns = greedy_returns(self.model, env_id, 10_000 + seed, episodes, kwargs, normalize)
+                record: list[Any] = []
+                run_ends: list[str] = []
+                returns = greedy_returns(self.model, env_id, 10_000 + seed, episodes, kwargs, normalize, record, run_ends)
                 curve.append(float(np.mean(returns)))
+                ends.append({end: run_ends.count(end) for end in sorted(set(run_ends))})
+                if kwargs.get("_algo") != "dqn":
+                    # The greedy policy's movement since the last evaluation, on the states the last one visited.
+                    if probe:
+                        changes.append(policy_change(model, probe[0], probe[1]))
+                    probe[:] = [record, probe_q_values(model, record)]
                 eval_seconds[0] += time.perf_counter() - start
             return True
 
@@ -216,6 +330,9 @@ def run_one(env_id: str, seed: int, name: str, kwargs: dict[str, Any], timesteps
         best=max(curve),
         last3=float(np.mean(curve[-3:])),
         **({"average_curves": average_curves} if averages else {}),
+        **({"policy_changes": changes} if changes else {}),
+        episode_ends=ends,
+        eval_freq=eval_freq,
     )
 
 
@@ -240,6 +357,46 @@ def table(rows: list[dict[str, Any]]) -> str:
             f"| {name} | {env} | {len(group)} | {mean('final'):.0f} | {mean('last3'):.0f} | {mean('best'):.0f} | "
             f"{np.mean([largest_fall(r['curve']) for r in group]):.0f} | {mean('wall'):.0f} |"
         )
+    return "\n".join(lines)
+
+
+def diagnosis_table(rows: list[dict[str, Any]]) -> str:
+    """
+    Markdown, for the rows that recorded them: along each candidate's learning curve (summed or averaged over seeds),
+    how the greedy evaluation episodes ended (cart off the track / pole fallen / time limit), and along the previous
+    evaluation's first episode the median greedy Q (return units), the median action gap and the policy churn.
+    """
+    groups: dict[tuple[str, str], list[dict[str, Any]]] = defaultdict(list)
+    for row in rows:
+        if row.get("episode_ends") and row.get("policy_changes"):
+            groups[(row["name"], row["env"])].append(row)
+    if not groups:
+        return ""
+    lines = []
+    for (name, env), group in sorted(groups.items()):
+        n_evals = min(len(r["curve"]) for r in group)
+        freq = group[0].get("eval_freq")
+        head = [f"eval {i + 1}" if freq is None else f"{(i + 1) * freq / 1000:g}k" for i in range(n_evals)]
+        lines += [f"{name}, {env}, {len(group)} seed(s):", "", "| | " + " | ".join(head) + " |", "|---" * (n_evals + 1) + "|"]
+
+        def cell(i: int, key: str, group: list[dict[str, Any]] = group) -> int:
+            return sum(r["episode_ends"][i].get(key, 0) for r in group)
+
+        lines.append(
+            "| mean return | " + " | ".join(f"{np.mean([r['curve'][i] for r in group]):.0f}" for i in range(n_evals)) + " |"
+        )
+        lines.append("| ends: cart off the track | " + " | ".join(str(cell(i, "position")) for i in range(n_evals)) + " |")
+        lines.append("| ends: pole fallen | " + " | ".join(str(cell(i, "angle")) for i in range(n_evals)) + " |")
+        lines.append("| ends: time limit (500) | " + " | ".join(str(cell(i, "limit")) for i in range(n_evals)) + " |")
+        for key, label, fmt in (
+            ("q", "median greedy Q", "{:.0f}"),
+            ("gap", "median action gap", "{:.2f}"),
+            ("churn", "churn", "{:.2f}"),
+        ):
+            # policy_changes[i - 1] compares evaluation i with evaluation i - 1 (none for the first).
+            values = ["—"] + [fmt.format(np.mean([r["policy_changes"][i - 1][key] for r in group])) for i in range(1, n_evals)]
+            lines.append(f"| {label} | " + " | ".join(values) + " |")
+        lines.append("")
     return "\n".join(lines)
 
 
@@ -302,6 +459,8 @@ def main() -> None:
                     f.write(json.dumps(row) + "\n")
     rows = [json.loads(line) for line in args.results.read_text().splitlines() if line.strip()]
     print(table(rows))
+    print()
+    print(diagnosis_table(rows))
 
 
 if __name__ == "__main__":

@@ -30,6 +30,7 @@ atari:
   sequence_length: 10
   loss: 'mse'
   value_rescaling: False  # the paper learns Q itself (the class default rescales)
+  average_tau: 0.0  # greedy actions from the online network (the class default averages)
   policy_kwargs: "dict(optimizer_class=th.optim.Adadelta, optimizer_kwargs=dict(rho=0.95))"
 
 # CartPole without the velocity entries (the Zoo's CartPoleNoVel-v1): needs memory to balance.
@@ -41,14 +42,15 @@ CartPoleNoVel-v1:
   learning_rate: !!float 1e-3
   buffer_size: 50000
   learning_starts: 1000
-  batch_size: 32
+  batch_size: 64
   gamma: 0.99
-  train_freq: 4
-  gradient_steps: 1
-  target_update_interval: 500
+  train_freq: 256
+  gradient_steps: 128
+  target_update_interval: 256
   exploration_fraction: 0.2
   exploration_final_eps: 0.02
   sequence_length: 10
+  average_tau: 0.0005
   policy_kwargs: "dict(lstm_hidden_size=64, action_embedding_dim=16)"
 
 # CartPole-v1 with each observation blanked with probability 0.5 (registered by sb3_adrqn).
@@ -60,14 +62,15 @@ FlickerCartPole-v1:
   learning_rate: !!float 1e-3
   buffer_size: 50000
   learning_starts: 1000
-  batch_size: 32
+  batch_size: 64
   gamma: 0.99
-  train_freq: 4
-  gradient_steps: 1
-  target_update_interval: 500
+  train_freq: 256
+  gradient_steps: 128
+  target_update_interval: 256
   exploration_fraction: 0.2
   exploration_final_eps: 0.02
   sequence_length: 10
+  average_tau: 0.0005
   policy_kwargs: "dict(lstm_hidden_size=64, action_embedding_dim=16)"
 
 # MinAtar Breakout (pip install minatar) with flicker 0.5: a pixel POMDP that trains on a CPU.
@@ -90,4 +93,5 @@ MinAtar/Breakout-v1:
   exploration_fraction: 0.2
   exploration_final_eps: 0.02
   sequence_length: 10
+  average_tau: 0.0  # as measured (greedy actions from the online network)
   policy_kwargs: "dict(features_extractor_kwargs=dict(conv_layers=[(16, 3, 1)]), lstm_hidden_size=128, action_embedding_dim=32)"

@@ -307,6 +307,10 @@ TASKS: dict[str, Task] = {
 }
 
 
+#: The class defaults of 0.2.0 where 0.3.0 changed them (the suite's ``*_0.2`` rows keep measuring them).
+DEFAULTS_0_2: dict[str, Any] = dict(batch_size=32, train_freq=4, gradient_steps=1, target_update_interval=500, average_tau=0.0)
+
+
 @dataclass(frozen=True)
 class Algo:
     """
@@ -319,6 +323,8 @@ class Algo:
     :param frame_stack: ``VecFrameStack(n_stack)`` on the training and eval envs.
     :param tasks: The tasks it runs on (``None``: all).
     :param kwargs: Keyword arguments beyond the library defaults (an ablation of one setting).
+    :param model_class: The sb3_adrqn class it trains (``"ADRQN"``, ``"DRQN"``, ``"DDRQN"``); ``None`` for the
+        other libraries' algorithms.
     """
 
     name: str
@@ -328,6 +334,7 @@ class Algo:
     frame_stack: int | None = None
     tasks: tuple[str, ...] | None = None
     kwargs: dict[str, Any] = field(default_factory=dict)
+    model_class: str | None = None
 
     def runs_on(self, task: str) -> bool:
         return self.tasks is None or task in self.tasks
@@ -341,16 +348,50 @@ ZOO_DQN_ENTRY = ("dqn.yml", "CartPole-v1")
 ALGOS: dict[str, Algo] = {
     algo.name: algo
     for algo in (
-        Algo("adrqn", "sb3_adrqn `ADRQN`, library defaults, previous action through `PrevActionWrapper`", prev_action=True),
         Algo(
-            "adrqn_avg",
-            "sb3_adrqn `ADRQN`, library defaults plus weight averaging for the greedy policy (`average_tau=0.0005`: "
-            "the same training run, evaluated with a Polyak average of the online weights)",
+            "adrqn",
+            "sb3_adrqn `ADRQN`, library defaults, previous action through `PrevActionWrapper`",
             prev_action=True,
-            kwargs={"average_tau": 0.0005},
+            model_class="ADRQN",
         ),
-        Algo("drqn", "sb3_adrqn `DRQN`, library defaults (observations only)"),
-        Algo("ddrqn", "sb3_adrqn `DDRQN`, library defaults, previous action through `PrevActionWrapper`", prev_action=True),
+        Algo(
+            "adrqn_0.2",
+            "sb3_adrqn `ADRQN` with the class defaults of 0.2.0 (an update of 32 windows every 4 steps, the target "
+            "copied every 500, no weight averaging), previous action through `PrevActionWrapper`",
+            prev_action=True,
+            model_class="ADRQN",
+            kwargs=dict(DEFAULTS_0_2),
+        ),
+        Algo(
+            "adrqn_0.2_avg",
+            "`adrqn_0.2` plus weight averaging for the greedy policy (`average_tau=0.0005`: the same training run, "
+            "evaluated with a Polyak average of the online weights)",
+            prev_action=True,
+            model_class="ADRQN",
+            kwargs={**DEFAULTS_0_2, "average_tau": 0.0005},
+        ),
+        Algo(
+            "adrqn_window32",
+            "sb3_adrqn `ADRQN`, library defaults but training windows of 32 steps (`sequence_length=32`), longer "
+            "than the T-maze's 20-step corridor",
+            prev_action=True,
+            model_class="ADRQN",
+            tasks=("TMaze-v0",),
+            kwargs={"sequence_length": 32},
+        ),
+        Algo("drqn", "sb3_adrqn `DRQN`, library defaults (observations only)", model_class="DRQN"),
+        Algo(
+            "drqn_0.2",
+            "sb3_adrqn `DRQN` with the class defaults of 0.2.0 (observations only)",
+            model_class="DRQN",
+            kwargs=dict(DEFAULTS_0_2),
+        ),
+        Algo(
+            "ddrqn",
+            "sb3_adrqn `DDRQN`, library defaults, previous action through `PrevActionWrapper`",
+            prev_action=True,
+            model_class="DDRQN",
+        ),
         Algo("rppo", "sb3-contrib `RecurrentPPO`, library defaults, 8 envs", n_envs=8),
         Algo(
             "rppo_zoo",
@@ -364,7 +405,16 @@ ALGOS: dict[str, Algo] = {
     )
 }
 #: Pairs ``(X, Y)`` whose probability of improvement P(X > Y) the report gives.
-IMPROVEMENT_PAIRS = (("adrqn", "drqn"), ("adrqn", "rppo"), ("adrqn", "rppo_zoo"), ("adrqn_avg", "adrqn"))
+IMPROVEMENT_PAIRS = (
+    ("adrqn", "drqn"),
+    ("adrqn", "rppo"),
+    ("adrqn", "rppo_zoo"),
+    ("adrqn", "adrqn_0.2"),
+    ("adrqn_0.2", "drqn_0.2"),
+    ("adrqn_0.2_avg", "adrqn_0.2"),
+    ("adrqn_window32", "adrqn"),
+    ("adrqn", "dqn_stack4"),
+)
 
 
 def zoo_schedule(value: str) -> Any:
@@ -461,8 +511,8 @@ def build(algo: str, task: str, seed: int, device: str = "cpu") -> tuple[Any, An
         env = VecNormalize(env, **normalize_kwargs)
         eval_env = VecNormalize(eval_env, **{**normalize_kwargs, "training": False, "norm_reward": False})
     model: BaseAlgorithm
-    if algo in ("adrqn", "adrqn_avg", "drqn", "ddrqn"):
-        cls = {"adrqn": ADRQN, "adrqn_avg": ADRQN, "drqn": DRQN, "ddrqn": DDRQN}[algo]
+    if spec.model_class is not None:
+        cls = {"ADRQN": ADRQN, "DRQN": DRQN, "DDRQN": DDRQN}[spec.model_class]
         model = cls("MlpLstmPolicy", env, seed=seed, device=device, **kwargs)
     elif algo in ("rppo", "rppo_zoo"):
         policy = kwargs.pop("policy", "MlpLstmPolicy")

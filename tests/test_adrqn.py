@@ -198,7 +198,7 @@ def test_paper_hyperparameters_build():
     assert model.sequence_length == 10 and model.target_update_interval == 10_000
     # Everything the class defaults turn on for small POMDPs is turned off, and the network is the paper's.
     assert model.tau == 1.0 and not model.double_q and model.n_steps == 1 and model.burn_in == 0
-    assert not model.stored_state and not model.prioritized
+    assert not model.stored_state and not model.prioritized and model.average_tau == 0.0
     assert (model.policy.lstm_hidden_size, model.policy.action_embedding_dim) == (512, 512)
 
 
@@ -206,9 +206,11 @@ def test_class_defaults_serve_small_pomdps():
     model = ADRQN("MlpLstmPolicy", make_flicker_env("CartPole-v1"))
     assert (model.policy.lstm_hidden_size, model.policy.action_embedding_dim) == (64, 16)
     assert model.learning_rate == 1e-3 and model.buffer_size == 50_000 and model.learning_starts == 1_000
-    assert model.tau == 1.0 and model.target_update_interval == 500 and not model.double_q and model.n_steps == 1
-    assert model.train_freq.frequency == 4 and model.gradient_steps == 1 and model.batch_size == 32
+    # Updates in phases: 128 gradient steps on 64 windows every 256 steps, against a target copied once per phase.
+    assert model.tau == 1.0 and model.target_update_interval == 256 and not model.double_q and model.n_steps == 1
+    assert model.train_freq.frequency == 256 and model.gradient_steps == 128 and model.batch_size == 64
     assert model.exploration_fraction == 0.2 and model.exploration_final_eps == 0.02
+    assert model.average_tau == 0.0005 and not model.munchausen
 
 
 def test_load_into_env_with_other_spaces(tmp_path):

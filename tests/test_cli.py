@@ -10,7 +10,9 @@ from sb3_adrqn import ADRQN
 from sb3_adrqn.cli import main
 from sb3_adrqn.experiments import latest_checkpoint, parse_grid, train
 
-TINY = {"learning_starts": 100, "buffer_size": 1000}
+# An update every 4 steps: a budget of a few hundred steps stops where asked (the default train_freq=256 rounds a
+# learn() call up to whole phases of 256 steps, as SB3's DQN does).
+TINY = {"learning_starts": 100, "buffer_size": 1000, "train_freq": 4, "gradient_steps": 1}
 
 
 def test_train_command_tiny_budget(tmp_path, capsys):

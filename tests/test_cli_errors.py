@@ -10,7 +10,9 @@ import pytest
 from sb3_adrqn.cli import main
 from sb3_adrqn.experiments import train
 
-TINY = {"learning_starts": 50, "buffer_size": 500}
+# An update every 4 steps: a budget of a few hundred steps stops where asked (the default train_freq=256 rounds a
+# learn() call up to whole phases of 256 steps, as SB3's DQN does).
+TINY = {"learning_starts": 50, "buffer_size": 500, "train_freq": 4, "gradient_steps": 1}
 
 
 def _error(capsys, argv):

@@ -177,6 +177,7 @@ def test_checkpoint_size_stays_bounded_over_thousands_of_episodes(tmp_path):
         policy_kwargs=dict(lstm_hidden_size=8),
         learning_starts=10**6,
         buffer_size=100,
+        train_freq=4,  # learn() stops at the asked episode counts (multiples of 4)
         seed=0,
         device="cpu",
     )

@@ -152,13 +152,15 @@ def test_runner_writes_skips_finished_and_redoes_half_written_runs(tmp_path, loc
         folder = out / "FlickerCartPole-v1" / algo / "seed0"
         assert {p.name for p in folder.iterdir()} == {"curve.csv", "result.json", "done.json"}
         result = json.loads((folder / "result.json").read_text())
-        assert result["budget"] == 200 and result["num_timesteps"] == 200
-        assert [p["timesteps"] for p in result["curve"]] == list(range(20, 201, 20))  # every 0.004 * 5000 steps
+        # learn() collects whole rollouts, as in SB3: ADRQN's updates come every 256 steps, so 200 steps become 256.
+        steps = {"adrqn": 256, "dqn": 200}[algo]
+        assert result["budget"] == 200 and result["num_timesteps"] == steps
+        assert [p["timesteps"] for p in result["curve"]] == list(range(20, steps + 1, 20))  # every 0.004 * 5000 steps
         assert len(result["final"]["returns"]) == 2 and result["steps_per_second"] > 0
         assert result["versions"]["stable_baselines3"] and result["machine"]["cpu_count"]
         done = json.loads((folder / "done.json").read_text())
         assert done["config"]["budget"] == 200 and done["result"]["final_score"] == result["final_score"]
-        assert len((folder / "curve.csv").read_text().splitlines()) == 11
+        assert len((folder / "curve.csv").read_text().splitlines()) == len(result["curve"]) + 1
     mtimes = {p: p.stat().st_mtime_ns for p in out.glob("*/*/seed0/*")}
 
     again = suite.run_suite(out, **TINY)  # nothing trains again
@@ -332,6 +334,6 @@ def test_effective_hyperparameters_include_the_defaults():
     found = effective_hyperparameters(ADRQN("MlpLstmPolicy", env, batch_size=16))
     json.dumps(found)  # the result file can hold it
     algorithm, policy = found["algorithm"], found["policy"]
-    assert algorithm["batch_size"] == 16 and algorithm["target_update_interval"] == 500  # given, and a class default
+    assert algorithm["batch_size"] == 16 and algorithm["target_update_interval"] == 256  # given, and a class default
     assert algorithm["sequence_length"] == 10 and algorithm["learning_rate"] == 1e-3
     assert (policy["lstm_hidden_size"], policy["action_embedding_dim"]) == (64, 16)  # resolved from None

@@ -15,7 +15,9 @@ def make_env(n_envs: int = 1):
 
 
 def model(n_envs: int = 1, **kwargs) -> ADRQN:
-    return ADRQN("MlpLstmPolicy", make_env(n_envs), seed=0, learning_starts=100, **kwargs)
+    """An update every 4 steps (short learn() calls stop where asked) and no average unless given."""
+    settings = dict(learning_starts=100, train_freq=4, gradient_steps=1, batch_size=32, average_tau=0.0)
+    return ADRQN("MlpLstmPolicy", make_env(n_envs), seed=0, **{**settings, **kwargs})
 
 
 def weights(net) -> list[th.Tensor]:
@@ -91,3 +93,43 @@ def test_bad_average_settings_are_named():
         model(average_tau=1.5)
     with pytest.raises(ValueError, match="weight_average"):
         model(policy_kwargs=dict(weight_average=True))
+    with pytest.raises(ValueError, match="weight_average"):  # the class default keeps an average
+        ADRQN("MlpLstmPolicy", make_env(), policy_kwargs=dict(weight_average=False))
+
+
+def test_the_class_default_averages():
+    agent = ADRQN("MlpLstmPolicy", make_env(), seed=0)
+    assert agent.average_tau == 0.0005 and agent.policy.q_net_average is not None
+
+
+def without_saved_attribute(path, name: str, out):
+    """A copy of a model file as an earlier version wrote it: ``name`` missing from its saved attributes."""
+    import json
+    import zipfile
+
+    with zipfile.ZipFile(path) as src, zipfile.ZipFile(out, "w") as dst:
+        for item in src.infolist():
+            content = src.read(item.filename)
+            if item.filename == "data":
+                data = json.loads(content)
+                assert name in data
+                del data[name]
+                content = json.dumps(data).encode()
+            dst.writestr(item, content)
+
+
+def test_files_saved_before_average_tau_existed_load_without_an_average(tmp_path):
+    import io
+
+    agent = model()  # average_tau=0.0: what a file of 0.2.0 held, without the attribute itself
+    agent.learn(200)
+    agent.save(tmp_path / "new.zip")
+    without_saved_attribute(tmp_path / "new.zip", "average_tau", tmp_path / "old.zip")
+    obs = agent.env.reset()
+    expected, _ = agent.predict(obs, deterministic=True)
+    for source in (tmp_path / "old.zip", str(tmp_path / "old"), io.BytesIO((tmp_path / "old.zip").read_bytes())):
+        loaded = ADRQN.load(source, env=make_env())  # not the class default's 0.0005, which this file cannot hold
+        assert loaded.average_tau == 0.0 and loaded.policy.q_net_average is None
+        actions, _ = loaded.predict(obs, deterministic=True)
+        np.testing.assert_array_equal(actions, expected)
+    assert ADRQN.load(tmp_path / "new.zip").average_tau == 0.0  # a file that has the attribute keeps its own

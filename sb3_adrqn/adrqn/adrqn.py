@@ -97,10 +97,16 @@ def paper_hyperparameters(total_timesteps: int) -> dict[str, Any]:
         burn_in=0,
         stored_state=False,
         prioritized=False,
+        average_tau=0.0,
         policy_kwargs=dict(
             optimizer_class=th.optim.Adadelta, optimizer_kwargs=dict(rho=0.95), lstm_hidden_size=512, action_embedding_dim=512
         ),
     )
+
+
+#: Attributes whose class default changed after models were saved without them: loading a file that lacks one gives
+#: it the value it behaved with (0.3.0 made ``average_tau=0.0005`` the default; earlier files keep no average).
+LEGACY_DEFAULTS: dict[str, Any] = {"average_tau": 0.0}
 
 
 class ADRQN(DQN):
@@ -114,9 +120,10 @@ class ADRQN(DQN):
     step (ε-random and warm-up steps included) and reset at each env's episode start.
 
     Paper: https://arxiv.org/abs/1704.07978. The defaults serve small vector POMDPs (flickering CartPole-sized tasks on
-    a CPU: Adam 1e-3, a 50k buffer, learning after 1k steps, a target copy every 500 steps, ε to 0.02 over 20% of
-    training, a 64-unit LSTM and a 16-unit action embedding for vector observations; see docs/adrqn.md,
-    "Parameters"); the paper's own settings are :func:`paper_hyperparameters`.
+    a CPU: Adam 1e-3, a 50k buffer, learning after 1k steps, updates in phases of 128 gradient steps on 64 windows
+    every 256 steps against a target copied once per phase, ε to 0.02 over 20% of training, greedy actions from a
+    Polyak average of the weights, a 64-unit LSTM and a 16-unit action embedding for vector observations; see
+    docs/adrqn.md, "Parameters"); the paper's own settings are :func:`paper_hyperparameters`.
 
     :param policy: The policy model to use (``MlpLstmPolicy``, ``CnnLstmPolicy``, ``MultiInputLstmPolicy``)
     :param env: The environment to learn from (if registered in Gym, can be str). Action-using variants need the
@@ -125,12 +132,14 @@ class ADRQN(DQN):
     :param buffer_size: Size of the replay buffer, in transitions (400k in the paper, 50k by default); each env's share
         must hold a training window and its next observation: ``buffer_size // n_envs >= burn_in + sequence_length + 1``
     :param learning_starts: How many steps of the model to collect transitions for before learning starts
-    :param batch_size: Number of windows per gradient update
+    :param batch_size: Number of windows per gradient update (64 by default; 32 in the paper)
     :param tau: The soft update coefficient ("Polyak update", between 0 and 1), default 1 for a hard update
     :param gamma: The discount factor
-    :param train_freq: Update the model every ``train_freq`` steps. Alternatively pass a tuple of frequency and unit
-        like ``(5, "step")`` or ``(2, "episode")``.
-    :param gradient_steps: How many gradient steps to do after each rollout (``-1``: as many as env steps)
+    :param train_freq: Update the model every ``train_freq`` steps (256 by default: updates come in phases, as in the
+        RL Zoo's tuned DQN CartPole entries; 1 in the paper). Alternatively pass a tuple of frequency and unit like
+        ``(5, "step")`` or ``(2, "episode")``.
+    :param gradient_steps: How many gradient steps to do after each rollout (``-1``: as many as env steps; 128 by
+        default, half an update per env step)
     :param replay_buffer_class: Replay buffer class (a :class:`RecurrentSequenceReplayBuffer` subclass);
         ``None`` selects ``RecurrentSequenceReplayBuffer``.
     :param replay_buffer_kwargs: Keyword arguments to pass to the replay buffer on creation.
@@ -139,7 +148,7 @@ class ADRQN(DQN):
     :param sequence_length: Number ``L`` of trained steps per window (10 in the paper); the buffer adds the
         ``burn_in`` steps before them and the next observation of the last one
     :param target_update_interval: Update the target network every ``target_update_interval`` environment steps
-        (500 by default; the paper copies it every 10k steps).
+        (256 by default: once per phase of updates, before it; the paper copies it every 10k steps).
     :param exploration_fraction: Fraction of the entire training period over which the exploration rate is reduced
     :param exploration_initial_eps: Initial value of random action probability
     :param exploration_final_eps: Final value of random action probability
@@ -172,8 +181,16 @@ class ADRQN(DQN):
         Reinforcement Learning with Weight Averaging"): the policy keeps a Polyak average of the online network,
         ``average ← (1 − τ) average + τ online`` after every env step once learning has started (a copy of it before),
         and greedy actions (``predict(deterministic=True)``, ``evaluate_policy``) come from the average. Exploration
-        in training still acts with the online network, so the training run is the same with or without it. 0
-        (default): no average; greedy actions from the online network, as in SB3's ``DQN``.
+        in training still acts with the online network, so the training run is the same with or without it.
+        0.0005 by default (a window of about 2000 steps); 0: no average, greedy actions from the online network, as
+        in SB3's ``DQN`` (and in :func:`paper_hyperparameters`).
+    :param munchausen: Munchausen Q-learning (Vieillard, Pietquin, Geist 2020, "Munchausen Reinforcement Learning"):
+        soft targets ``r_t + α τ clip(log π(a_t|h_t), -1, 0) + γ Σ_a π(a|h_{t+1}) (Q⁻(h_{t+1}, a) - τ log π(a|h_{t+1}))``
+        with ``π = softmax(Q⁻ / τ)`` of the target net (values taken before the value rescaling). The log-policy bonus
+        is an implicit KL penalty between successive policies, so the greedy policy changes slowly. Off by default.
+        Not combinable with ``double_q``.
+    :param munchausen_alpha: ``α``, the weight of the log-policy bonus (0.9 in the paper).
+    :param entropy_tau: ``τ``, the entropy temperature of the soft targets (0.03 in the paper), in reward units.
     :param stats_window_size: Window size for the rollout logging, specifying the number of episodes to average
         the reported success rate, mean episode length, and mean reward over
     :param tensorboard_log: The log location for tensorboard (if None, no logging)
@@ -205,16 +222,16 @@ class ADRQN(DQN):
         learning_rate: float | Schedule = 1e-3,
         buffer_size: int = 50_000,
         learning_starts: int = 1_000,
-        batch_size: int = 32,
+        batch_size: int = 64,
         tau: float = 1.0,
         gamma: float = 0.99,
-        train_freq: int | tuple[int, str] = 4,
-        gradient_steps: int = 1,
+        train_freq: int | tuple[int, str] = 256,
+        gradient_steps: int = 128,
         replay_buffer_class: type[ReplayBuffer] | None = None,
         replay_buffer_kwargs: dict[str, Any] | None = None,
         optimize_memory_usage: bool = False,
         sequence_length: int = 10,
-        target_update_interval: int = 500,
+        target_update_interval: int = 256,
         exploration_fraction: float = 0.2,
         exploration_initial_eps: float = 1.0,
         exploration_final_eps: float = 0.02,
@@ -229,7 +246,10 @@ class ADRQN(DQN):
         priority_alpha: float = 0.6,
         priority_beta: float = 0.4,
         priority_eta: float = 0.9,
-        average_tau: float = 0.0,
+        average_tau: float = 0.0005,
+        munchausen: bool = False,
+        munchausen_alpha: float = 0.9,
+        entropy_tau: float = 0.03,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
         policy_kwargs: dict[str, Any] | None = None,
@@ -257,6 +277,11 @@ class ADRQN(DQN):
         exploration_initial_eps = check_fraction("exploration_initial_eps", exploration_initial_eps)
         exploration_final_eps = check_fraction("exploration_final_eps", exploration_final_eps)
         average_tau = check_fraction("average_tau", average_tau)
+        munchausen_alpha = check_fraction("munchausen_alpha", munchausen_alpha)
+        if not (np.isfinite(entropy_tau) and entropy_tau > 0):
+            raise ValueError(f"entropy_tau must be a finite number > 0, got {entropy_tau!r}")
+        if munchausen and double_q:
+            raise ValueError("munchausen=True and double_q=True do not combine: Munchausen targets are soft (no argmax)")
         if not callable(learning_rate):  # 0 is allowed: frozen weights (the loss is still computed and logged)
             if (
                 isinstance(learning_rate, bool)
@@ -317,6 +342,9 @@ class ADRQN(DQN):
         self.priority_beta = float(priority_beta)
         self.priority_eta = float(priority_eta)
         self.average_tau = float(average_tau)
+        self.munchausen = bool(munchausen)
+        self.munchausen_alpha = float(munchausen_alpha)
+        self.entropy_tau = float(entropy_tau)
         self._acting_state_in: RNNStates | None = None
         self._last_lstm_states: RNNStates | None = None
         self._warned_small_buffer = False
@@ -571,6 +599,9 @@ class ADRQN(DQN):
         SB3's ``load`` (same arguments), with a ``ValueError`` that names the file when it is truncated or corrupted.
         A ``.zip`` holds cloudpickled objects: loading one runs code from it, so only load files you trust.
         """
+        for name, value in LEGACY_DEFAULTS.items():  # a file saved before the attribute existed: its old behaviour
+            if name not in kwargs and name not in _saved_attribute_names(path):
+                kwargs[name] = value
         try:
             return super().load(path, *args, **kwargs)
         except ValueError:
@@ -751,9 +782,18 @@ class ADRQN(DQN):
         :param online_q: The online net's Q-values of the batch (``[B, L + 1, n_actions]`` with double Q).
         """
         # Q(h_{t+1}, ·; θ⁻) for t = 0..L-1: the target net along the window, one step further than the trained steps.
-        target_next = self.q_net_target.q_values_batch(batch)[:, 1:]
-        next_q = self._unrescale(self._next_value(target_next, online_q))
-        return self._rescale(n_step_targets(batch.rewards, batch.dones, batch.mask, next_q, self.gamma, self.n_steps))
+        target_q = self.q_net_target.q_values_batch(batch)
+        rewards = batch.rewards
+        if self.munchausen:
+            # Soft values and the log-policy bonus of the target net's softmax policy, on unrescaled values.
+            values = self._unrescale(target_q)
+            log_pi = F.log_softmax(values / self.entropy_tau, dim=2)
+            next_q = (log_pi[:, 1:].exp() * (values[:, 1:] - self.entropy_tau * log_pi[:, 1:])).sum(dim=2)
+            taken = log_pi[:, : self.sequence_length].gather(2, batch.actions.unsqueeze(-1)).squeeze(-1)
+            rewards = rewards + self.munchausen_alpha * self.entropy_tau * taken.clamp(min=-1.0) * batch.mask
+        else:
+            next_q = self._unrescale(self._next_value(target_q[:, 1:], online_q))
+        return self._rescale(n_step_targets(rewards, batch.dones, batch.mask, next_q, self.gamma, self.n_steps))
 
     def _ready_to_train(self, batch_size: int) -> bool:
         """Whether the buffer holds enough to learn from (logged once if not; a warning once if it is still small)."""
@@ -827,6 +867,28 @@ class ADRQN(DQN):
             "_unrescale",
             "_window_priorities",
         ]
+
+
+def _saved_attribute_names(path: Any) -> set[str]:
+    """
+    The names of the attributes saved in a model ``.zip`` (its ``data`` entry), read without loading anything;
+    empty if the file cannot be read that way (``load`` then reports it).
+    """
+    try:
+        if isinstance(path, (str, os.PathLike)):
+            path = Path(path)
+            if not path.exists() and path.with_suffix(".zip").exists():  # SB3's load adds the suffix too
+                path = path.with_suffix(".zip")
+            with zipfile.ZipFile(path) as archive:
+                return set(json.loads(archive.read("data")))
+        position = path.tell()
+        try:
+            with zipfile.ZipFile(path) as archive:
+                return set(json.loads(archive.read("data")))
+        finally:
+            path.seek(position)
+    except (OSError, KeyError, ValueError, zipfile.BadZipFile, AttributeError):
+        return set()
 
 
 def meta_attributes(meta: dict[str, Any]) -> dict[str, Any]:

@@ -10,12 +10,13 @@ VECTOR_DEFAULTS: dict[str, Any] = dict(
     learning_rate=1e-3,
     buffer_size=50_000,
     learning_starts=1_000,
-    batch_size=32,
-    train_freq=4,
-    gradient_steps=1,
-    target_update_interval=500,
+    batch_size=64,
+    train_freq=256,
+    gradient_steps=128,
+    target_update_interval=256,
     exploration_fraction=0.2,
     exploration_final_eps=0.02,
+    average_tau=0.0005,
     policy_kwargs=dict(lstm_hidden_size=64, action_embedding_dim=16),
 )
 #: Defaults for MinAtar (10×10 frames): one 3×3 convolution, a 128-unit LSTM.
@@ -29,6 +30,7 @@ MINATAR_DEFAULTS: dict[str, Any] = dict(
     target_update_interval=1_000,
     exploration_fraction=0.2,
     exploration_final_eps=0.02,
+    average_tau=0.0,  # greedy actions from the online network, as these defaults were measured (before 0.3.0)
     policy_kwargs=dict(
         features_extractor_kwargs=dict(conv_layers=[(16, 3, 1)]), lstm_hidden_size=128, action_embedding_dim=32
     ),
@@ -44,6 +46,7 @@ ATARI_DEFAULTS: dict[str, Any] = dict(
     target_update_interval=10_000,
     exploration_fraction=0.1,
     exploration_final_eps=0.1,
+    average_tau=0.0,  # greedy actions from the online network, as these defaults were measured (before 0.3.0)
     policy_kwargs=dict(lstm_hidden_size=512, action_embedding_dim=512),
 )
 
