@@ -251,8 +251,9 @@ def run_one(env_id: str, seed: int, name: str, kwargs: dict[str, Any], timesteps
 
     from sb3_adrqn import ADRQN
 
+    recurrent = kwargs.get("_algo") != "dqn"  # ADRQN (the candidates) or SB3's DQN (the references)
     settings = {k: v for k, v in kwargs.items() if not k.startswith("_")}
-    if kwargs.get("_algo") != "dqn":  # candidates on top of the 0.2.0 class defaults (the sweep's baseline)
+    if recurrent:  # candidates on top of the 0.2.0 class defaults (the sweep's baseline)
         settings = {**DEFAULTS_0_2, **settings}
     if "_zoo_entry" in kwargs:  # an RL Zoo entry, read from rl_zoo3's files; the candidate's own keys win
         zoo, _, _ = zoo_hyperparams(tuple(kwargs["_zoo_entry"]))
@@ -263,9 +264,9 @@ def run_one(env_id: str, seed: int, name: str, kwargs: dict[str, Any], timesteps
     env: Any = make_vec_env(lambda: make_run_env(env_id, kwargs), n_envs=1, seed=seed)
     normalize = None
     if kwargs.get("_vecnormalize"):
-        keys = ["obs"] if kwargs.get("_algo") != "dqn" else None
+        keys = ["obs"] if recurrent else None
         env = normalize = VecNormalize(env, norm_obs_keys=keys, norm_reward=False)
-    if kwargs.get("_algo") == "dqn":
+    if not recurrent:
         model: Any = DQN("MlpPolicy", env, seed=seed, device="cpu", **settings)
     else:
         model = ADRQN("MlpLstmPolicy", env, seed=seed, device="cpu", **settings)
@@ -306,7 +307,7 @@ def run_one(env_id: str, seed: int, name: str, kwargs: dict[str, Any], timesteps
                 returns = greedy_returns(self.model, env_id, 10_000 + seed, episodes, kwargs, normalize, record, run_ends)
                 curve.append(float(np.mean(returns)))
                 ends.append({end: run_ends.count(end) for end in sorted(set(run_ends))})
-                if kwargs.get("_algo") != "dqn":
+                if recurrent:
                     # The greedy policy's movement since the last evaluation, on the states the last one visited.
                     if probe:
                         changes.append(policy_change(model, probe[0], probe[1]))
@@ -385,9 +386,8 @@ def diagnosis_table(rows: list[dict[str, Any]]) -> str:
         lines.append(
             "| mean return | " + " | ".join(f"{np.mean([r['curve'][i] for r in group]):.0f}" for i in range(n_evals)) + " |"
         )
-        lines.append("| ends: cart off the track | " + " | ".join(str(cell(i, "position")) for i in range(n_evals)) + " |")
-        lines.append("| ends: pole fallen | " + " | ".join(str(cell(i, "angle")) for i in range(n_evals)) + " |")
-        lines.append("| ends: time limit (500) | " + " | ".join(str(cell(i, "limit")) for i in range(n_evals)) + " |")
+        for key, label in (("position", "cart off the track"), ("angle", "pole fallen"), ("limit", "time limit (500)")):
+            lines.append(f"| ends: {label} | " + " | ".join(str(cell(i, key)) for i in range(n_evals)) + " |")
         for key, label, fmt in (
             ("q", "median greedy Q", "{:.0f}"),
             ("gap", "median action gap", "{:.2f}"),

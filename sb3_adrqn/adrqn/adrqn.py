@@ -19,6 +19,7 @@ from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.save_util import open_path
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, RolloutReturn, Schedule, TrainFreq
 from stable_baselines3.common.utils import LinearSchedule
 from stable_baselines3.common.vec_env import VecEnv
@@ -776,12 +777,14 @@ class ADRQN(DQN):
         The TD targets ``[B, L]`` of a batch's trained steps (call without gradient): ``h(Σ_{k<m} γ^k r_{t+k} +
         γ^m (1 - terminal) h⁻¹(V_{t+m}))`` over ``m`` up to ``n_steps`` real steps (:func:`n_step_targets`), where
         ``V_{t+m}`` is the target net's value of the observation ``o_{t+m}`` (its max, or the value of the online net's
-        choice with double Q) and ``h`` the value rescaling (the identity without it).
+        choice with double Q) and ``h`` the value rescaling (the identity without it). With ``munchausen``, ``V`` is the
+        soft value of the target net's softmax policy and each reward gets the clipped log-policy bonus of its action.
 
         :param batch: The sampled windows.
         :param online_q: The online net's Q-values of the batch (``[B, L + 1, n_actions]`` with double Q).
         """
-        # Q(h_{t+1}, ·; θ⁻) for t = 0..L-1: the target net along the window, one step further than the trained steps.
+        # Q(h_t, ·; θ⁻) for t = 0..L: the target net along the window and the next observation of its last step
+        # (t ≥ 1 gives the next values; Munchausen also reads the trained steps t < L for its log-policy bonus).
         target_q = self.q_net_target.q_values_batch(batch)
         rewards = batch.rewards
         if self.munchausen:
@@ -871,24 +874,26 @@ class ADRQN(DQN):
 
 def _saved_attribute_names(path: Any) -> set[str]:
     """
-    The names of the attributes saved in a model ``.zip`` (its ``data`` entry), read without loading anything;
-    empty if the file cannot be read that way (``load`` then reports it).
+    The names of the attributes saved in a model ``.zip`` (its ``data`` entry), read without loading anything, from
+    the file SB3's ``load`` would open (:func:`~stable_baselines3.common.save_util.open_path`: the ``.zip`` suffix
+    added if needed; a file object is read and put back where it was); empty if the file cannot be read that way
+    (``load`` then reports it).
     """
     try:
-        if isinstance(path, (str, os.PathLike)):
-            path = Path(path)
-            if not path.exists() and path.with_suffix(".zip").exists():  # SB3's load adds the suffix too
-                path = path.with_suffix(".zip")
-            with zipfile.ZipFile(path) as archive:
-                return set(json.loads(archive.read("data")))
-        position = path.tell()
-        try:
-            with zipfile.ZipFile(path) as archive:
-                return set(json.loads(archive.read("data")))
-        finally:
-            path.seek(position)
-    except (OSError, KeyError, ValueError, zipfile.BadZipFile, AttributeError):
+        file = open_path(path, "r", suffix="zip")
+    except (OSError, ValueError, TypeError):
         return set()
+    position = file.tell()
+    try:
+        with zipfile.ZipFile(file) as archive:
+            return set(json.loads(archive.read("data")))
+    except (OSError, KeyError, ValueError, zipfile.BadZipFile):
+        return set()
+    finally:
+        if file is path:
+            file.seek(position)
+        else:
+            file.close()
 
 
 def meta_attributes(meta: dict[str, Any]) -> dict[str, Any]:
