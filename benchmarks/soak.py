@@ -111,6 +111,7 @@ def main():
         buffer_size=args.buffer_size,
         learning_starts=500,
         train_freq=8,
+        gradient_steps=1,
         batch_size=32,
         target_update_interval=500,
         policy_kwargs=dict(lstm_hidden_size=32, action_embedding_dim=8),

@@ -82,6 +82,9 @@ def time_pair(full, bare, repeats):
 
 
 def adrqn_model(env, seq_len=10, batch=32, buffer_size=20_000, **kwargs):
+    # No weight average unless asked (0.3.0's class default keeps one): these measurements compare acting and updates
+    # with SB3's DQN, which keeps none, as they did before 0.3.0.
+    kwargs.setdefault("average_tau", 0.0)
     return ADRQN(
         "CnnLstmPolicy",
         env,
@@ -274,7 +277,7 @@ def acting_network_cost(repeats=200):
 
 def training_speed(n_steps):
     env = make_flicker_atari_env("PongNoFrameskip-v4", n_envs=1, seed=0)
-    model = adrqn_model(env, learning_starts=100, train_freq=4)
+    model = adrqn_model(env, learning_starts=100, train_freq=4, gradient_steps=1)  # one update per 4 steps, as DQN's
     model.learn(100)
     start = time.perf_counter()
     model.learn(n_steps, reset_num_timesteps=False)
