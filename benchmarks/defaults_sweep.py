@@ -98,6 +98,13 @@ CONFIGS.update(
         "lstm128": {"policy_kwargs": {"lstm_hidden_size": 128}},
         "lr3e-4": {"learning_rate": 3e-4},
         "mdqn-zoo": {**CONFIGS["zoo"], "munchausen": True, "_averages": [0.0005]},
+        # On top of the 0.3.0 defaults, for flickering CartPole's cart-off-the-track failure (a skill whose cost comes
+        # 100-300 steps later): a longer horizon, double Q against the overestimation, a decaying learning rate, and
+        # 20-step windows that bridge more blanks.
+        "0.3-g995": {**CONFIGS["defaults-0.3"], "gamma": 0.995},
+        "0.3-dq": {**CONFIGS["defaults-0.3"], "double_q": True},
+        "0.3-lin": {**CONFIGS["defaults-0.3"], "learning_rate": "lin_1e-3"},
+        "0.3-seq20": {**CONFIGS["defaults-0.3"], "sequence_length": 20},
         "dqn-zoo": {"_algo": "dqn", "_zoo_entry": list(ZOO_DQN_ENTRY)},
         "dqn-zoo-64": {"_algo": "dqn", "_zoo_entry": list(ZOO_DQN_ENTRY), "policy_kwargs": {"net_arch": [64]}},
         # A hand-made memory for flickering CartPole: a blank frame is replaced by the last frame seen (a memoryless

@@ -308,7 +308,9 @@ TASKS: dict[str, Task] = {
 
 
 #: The class defaults of 0.2.0 where 0.3.0 changed them (the suite's ``*_0.2`` rows keep measuring them).
-DEFAULTS_0_2: dict[str, Any] = dict(batch_size=32, train_freq=4, gradient_steps=1, target_update_interval=500, average_tau=0.0)
+DEFAULTS_0_2: dict[str, Any] = dict(
+    batch_size=32, train_freq=4, gradient_steps=1, target_update_interval=500, average_tau=0.0, double_q=False
+)
 
 
 @dataclass(frozen=True)
@@ -371,6 +373,14 @@ ALGOS: dict[str, Algo] = {
             kwargs={**DEFAULTS_0_2, "average_tau": 0.0005},
         ),
         Algo(
+            "adrqn_nodq",
+            "sb3_adrqn `ADRQN`, library defaults but the max of the target net (`double_q=False`: the 0.3.0 "
+            "defaults before double Q joined them), previous action through `PrevActionWrapper`",
+            prev_action=True,
+            model_class="ADRQN",
+            kwargs={"double_q": False},
+        ),
+        Algo(
             "adrqn_window32",
             "sb3_adrqn `ADRQN`, library defaults but training windows of 32 steps (`sequence_length=32`), longer "
             "than the T-maze's 20-step corridor",
@@ -410,6 +420,7 @@ IMPROVEMENT_PAIRS = (
     ("adrqn", "rppo"),
     ("adrqn", "rppo_zoo"),
     ("adrqn", "adrqn_0.2"),
+    ("adrqn", "adrqn_nodq"),
     ("adrqn_0.2", "drqn_0.2"),
     ("adrqn_0.2_avg", "adrqn_0.2"),
     ("adrqn_window32", "adrqn"),

@@ -47,9 +47,81 @@ def test_the_average_copies_before_learning_and_moves_by_tau_after(n_envs):
     before, online = weights(agent.policy.q_net_average), weights(agent.q_net)
     agent.num_timesteps = agent.learning_starts + 1
     agent._update_average()
+    assert all(th.equal(a, b) for a, b in zip(before, weights(agent.policy.q_net_average), strict=True))  # queued
+    agent.policy.sync_average()
     tau = 1 - (1 - 0.1) ** n_envs  # one update per vector step of n_envs env steps
     for old, new, target in zip(before, weights(agent.policy.q_net_average), online, strict=True):
         assert th.allclose(new, old + tau * (target - old), atol=1e-6)
+
+
+def test_queued_moves_apply_as_one_move_per_step_would():
+    """k queued moves toward an unchanged online network land where k moves made one by one do."""
+    agent = model(average_tau=0.01)
+    agent.learn(200)
+    with th.no_grad():
+        for p in agent.q_net.parameters():
+            p.add_(0.5)
+    average, online = weights(agent.policy.q_net_average), weights(agent.q_net)
+    for _ in range(37):
+        average = [a + 0.01 * (o - a) for a, o in zip(average, online, strict=True)]
+        agent._update_average()
+    agent.policy.sync_average()
+    for expected, new in zip(average, weights(agent.policy.q_net_average), strict=True):
+        assert th.allclose(new, expected, atol=1e-5)
+    assert agent.policy.average_keep.item() == 1.0
+
+
+def test_the_average_is_written_once_per_rollout_not_per_step():
+    """Acting does not touch the average's weights; a greedy action or an update applies the queued moves first."""
+    agent = model(average_tau=0.01, train_freq=64, gradient_steps=1)
+    agent.learn(300)
+    versions = [p._version for p in agent.policy.q_net_average.parameters()]
+    online = weights(agent.q_net)
+    for _ in range(10):
+        agent.num_timesteps += 1
+        agent._update_average()
+    assert [p._version for p in agent.policy.q_net_average.parameters()] == versions
+    before = weights(agent.policy.q_net_average)
+    agent.predict(agent.env.reset(), deterministic=True)  # greedy: the queued moves come first
+    keep = 0.99**10
+    for old, new, target in zip(before, weights(agent.policy.q_net_average), online, strict=True):
+        assert th.allclose(new, target + keep * (old - target), atol=1e-6)
+    agent._update_average()
+    before = weights(agent.policy.q_net_average)
+    agent.train(gradient_steps=1, batch_size=32)  # an update: the queued move toward the weights before it
+    for old, new, target in zip(before, weights(agent.policy.q_net_average), online, strict=True):
+        assert th.allclose(new, target + 0.99 * (old - target), atol=1e-6)
+    assert not all(th.equal(a, b) for a, b in zip(online, weights(agent.q_net), strict=True))  # it did update
+
+
+def test_a_save_with_queued_moves_loads_them(tmp_path):
+    """Saved mid-rollout (moves queued): the file holds the queue, and the loaded model acts as the saved one."""
+    agent = model(average_tau=0.01, train_freq=64, gradient_steps=1)
+    agent.learn(300)
+    for _ in range(20):
+        agent.num_timesteps += 1
+        agent._update_average()
+    assert agent.policy.average_keep.item() < 1.0
+    agent.save(tmp_path / "model.zip")
+    agent.policy.save(tmp_path / "policy.pth")
+    loaded = ADRQN.load(tmp_path / "model.zip")
+    policy_only = type(agent.policy).load(tmp_path / "policy.pth")
+    assert loaded.policy.average_keep.item() == agent.policy.average_keep.item()
+    obs = agent.env.reset()
+    expected, _ = agent.predict(obs, deterministic=True)
+    for other in (loaded, policy_only):
+        actions, _ = other.predict(obs, deterministic=True)
+        np.testing.assert_array_equal(actions, expected)
+    for a, b in zip(weights(agent.policy.q_net_average), weights(loaded.policy.q_net_average), strict=True):
+        assert th.equal(a, b)
+
+
+def test_a_state_without_the_queue_loads_as_up_to_date():
+    agent = model(average_tau=0.01)
+    state = {k: v for k, v in agent.policy.state_dict().items() if k != "average_keep"}
+    agent.policy.average_keep.fill_(0.5)
+    agent.policy.load_state_dict(state)  # strict, as SB3's set_parameters loads
+    assert agent.policy.average_keep.item() == 1.0
 
 
 def test_greedy_actions_come_from_the_average_and_exploration_from_the_online_network():

@@ -166,7 +166,9 @@ class ADRQN(DQN):
         each training window from it instead of zeros (best combined with ``burn_in``). Off by default (the paper's
         zero state); costs ``2 × n_layers × hidden`` floats per transition.
     :param double_q: Double Q-learning (van Hasselt et al. 2016): the online net chooses the next action and the target
-        net values it. Off by default (the paper uses the max of the target net).
+        net values it. ``None`` (default): on, unless ``munchausen`` (whose soft targets take no argmax). On since
+        0.3.0: without it the phase schedule's greedy values overshoot their bound and flickering CartPole's runs
+        stall (docs/results.md); :func:`paper_hyperparameters` turns it off (the paper uses the max of the target net).
     :param value_rescaling: R2D2's invertible value rescaling ``h(x) = sign(x)(sqrt(|x| + 1) - 1) + 1e-3 x``: the network
         learns ``h(Q)`` and the targets are ``h(Σ γ^k r + γ^m h⁻¹(Q⁻))``, so that returns of a few hundred fit the
         output range of a small LSTM head. On by default (it measured best on the small POMDPs, docs/adrqn.md);
@@ -189,7 +191,7 @@ class ADRQN(DQN):
         soft targets ``r_t + α τ clip(log π(a_t|h_t), -1, 0) + γ Σ_a π(a|h_{t+1}) (Q⁻(h_{t+1}, a) - τ log π(a|h_{t+1}))``
         with ``π = softmax(Q⁻ / τ)`` of the target net (values taken before the value rescaling). The log-policy bonus
         is an implicit KL penalty between successive policies, so the greedy policy changes slowly. Off by default.
-        Not combinable with ``double_q``.
+        Not combinable with ``double_q=True`` (the default ``None`` turns double Q off with it).
     :param munchausen_alpha: ``α``, the weight of the log-policy bonus (0.9 in the paper).
     :param entropy_tau: ``τ``, the entropy temperature of the soft targets (0.03 in the paper), in reward units.
     :param stats_window_size: Window size for the rollout logging, specifying the number of episodes to average
@@ -238,7 +240,7 @@ class ADRQN(DQN):
         exploration_final_eps: float = 0.02,
         max_grad_norm: float = 10,
         loss: Literal["huber", "mse"] = "huber",
-        double_q: bool = False,
+        double_q: bool | None = None,
         value_rescaling: bool = True,
         burn_in: int = 0,
         n_steps: int = 1,
@@ -283,6 +285,8 @@ class ADRQN(DQN):
             raise ValueError(f"entropy_tau must be a finite number > 0, got {entropy_tau!r}")
         if munchausen and double_q:
             raise ValueError("munchausen=True and double_q=True do not combine: Munchausen targets are soft (no argmax)")
+        if double_q is None:
+            double_q = not munchausen
         if not callable(learning_rate):  # 0 is allowed: frozen weights (the loss is still computed and logged)
             if (
                 isinstance(learning_rate, bool)
@@ -333,7 +337,7 @@ class ADRQN(DQN):
         )
         self.sequence_length = int(sequence_length)
         self.loss = loss
-        self.double_q = double_q
+        self.double_q = bool(double_q)
         self.value_rescaling = bool(value_rescaling)
         self.burn_in = int(burn_in)
         self.n_steps = int(n_steps)
@@ -489,16 +493,13 @@ class ADRQN(DQN):
             resume.on_step_done(self)
 
     def _update_average(self) -> None:
-        """Move the greedy policy's weight average toward the online network (``average_tau``, per env step)."""
-        average_net = self.policy.q_net_average
-        assert average_net is not None  # built by the policy when average_tau > 0 (_setup_model)
-        if self.num_timesteps <= self.learning_starts:
-            average_net.load_state_dict(self.policy.q_net.state_dict())
-            return
-        tau = 1.0 - (1.0 - self.average_tau) ** self.n_envs  # one call per vector step: n_envs env steps
-        with th.no_grad():  # in-place under no_grad: the version counters move, so acting caches see the writes
-            for average, online in zip(average_net.parameters(), self.policy.q_net.parameters(), strict=True):
-                average.lerp_(online, tau)
+        """
+        Queue this vector step's move of the greedy policy's weight average (``average_tau`` per env step, so
+        ``1 - (1 - τ)^n_envs`` per call); until ``learning_starts``, a copy of the online network. The policy applies
+        the queued moves at once before greedy actions and before :meth:`train` changes the online network.
+        """
+        keep = 0.0 if self.num_timesteps <= self.learning_starts else (1.0 - self.average_tau) ** self.n_envs
+        self.policy.queue_average(keep)
 
     def _store_step_early(self) -> None:
         """Store the step in flight first when a callback saves in its middle (:func:`.resume.store_step_early`)."""
@@ -744,6 +745,7 @@ class ADRQN(DQN):
     def train(self, gradient_steps: int, batch_size: int = 32) -> None:
         if not self._ready_to_train(batch_size):
             return
+        self.policy.sync_average()  # the queued moves of the weight average, toward the weights they were queued for
         self.policy.set_training_mode(True)
         self._update_learning_rate(self.policy.optimizer)
         sample_kwargs = self._sample_kwargs()
@@ -846,7 +848,7 @@ class ADRQN(DQN):
         progress_bar: bool = False,
     ) -> SelfADRQN:
         with handling_sigint():  # one SIGINT handler for the call: the deferred sections only count
-            return super().learn(
+            super().learn(
                 total_timesteps=total_timesteps,
                 callback=callback,
                 log_interval=log_interval,
@@ -854,6 +856,9 @@ class ADRQN(DQN):
                 reset_num_timesteps=reset_num_timesteps,
                 progress_bar=progress_bar,
             )
+        # The weight average up to date when learn returns, whatever is done with the networks next.
+        self.policy.sync_average()
+        return self
 
     def _excluded_save_params(self) -> list[str]:
         return [

@@ -1,6 +1,6 @@
 """Recurrent Q-networks for ADRQN (coupled action-observation LSTM), DDRQN (decoupled streams) and DRQN."""
 
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from typing import Any, Literal, cast
 
 import numpy as np
@@ -633,8 +633,9 @@ class RecurrentDQNPolicy(BasePolicy):
         self.q_net_target = self.make_q_net()
         self.q_net_target.load_state_dict(self.q_net.state_dict())
         self.q_net_target.set_training_mode(False)
-        #: With ``weight_average``: a Polyak average of ``q_net`` that ADRQN moves after every env step
-        #: (``average_tau``) and that greedy actions come from.
+        #: With ``weight_average``: a Polyak average of ``q_net`` that ADRQN moves by ``average_tau`` per env step and
+        #: that greedy actions come from. The moves are queued (:meth:`queue_average`) and applied at once
+        #: (:meth:`sync_average`) before the average is read and before the online network changes.
         self.q_net_average: RecurrentQNetwork | None = None
         if self.weight_average:
             # Built without drawing from torch's generator (its weights are the online network's anyway), so that
@@ -643,10 +644,50 @@ class RecurrentDQNPolicy(BasePolicy):
                 self.q_net_average = self.make_q_net()
             self.q_net_average.load_state_dict(self.q_net.state_dict())
             self.q_net_average.set_training_mode(False)
+            #: The fraction of its distance to ``q_net`` that the average keeps once the queued moves are applied:
+            #: 1 when it is up to date, 0 when it is due to become a copy. A buffer, so that a checkpoint holds the
+            #: queued moves with the weights they apply to (a resumed run applies them as the uninterrupted one does).
+            self.average_keep: th.Tensor
+            self.register_buffer("average_keep", th.ones((), dtype=th.float64))
         # SB3's BasePolicy types optimizer_class as type[Optimizer], whose __init__ takes no lr (SB3 ignores it too).
         self.optimizer = self.optimizer_class(  # type: ignore[call-arg]
             self.q_net.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs
         )
+
+    def queue_average(self, keep: float) -> None:
+        """
+        Queue one move of the weight average toward the online network: ``average ← online + keep (average − online)``
+        (``keep = 1 − τ``; 0 copies). Queued moves compose while the online network stays the same, which it does
+        between two updates, so they are applied together by :meth:`sync_average` (a pass over the weights per
+        rollout, not per env step).
+
+        :param keep: The fraction of its distance to the online network that the average keeps, in [0, 1].
+        """
+        self.average_keep.mul_(keep)
+
+    def sync_average(self) -> None:
+        """Apply the queued moves of the weight average (a no-op without an average or with none queued)."""
+        if self.q_net_average is None or self.average_keep.item() == 1.0:
+            return
+        keep = self.average_keep.item()
+        with th.no_grad():  # in place under no_grad: the version counters move, so acting caches see the writes
+            if keep == 0.0:
+                for average, online in zip(self.q_net_average.parameters(), self.q_net.parameters(), strict=True):
+                    average.copy_(online)
+            else:
+                weight = 1.0 - keep
+                for average, online in zip(self.q_net_average.parameters(), self.q_net.parameters(), strict=True):
+                    average.lerp_(online, weight)
+        self.average_keep.fill_(1.0)
+
+    def load_state_dict(self, state_dict: Mapping[str, Any], strict: bool = True, assign: bool = False) -> Any:
+        """
+        ``nn.Module.load_state_dict``; a state with an average but no ``average_keep`` (written before the moves were
+        queued, when the average was always up to date) loads as up to date.
+        """
+        if self.q_net_average is not None and "average_keep" not in state_dict:
+            state_dict = {**state_dict, "average_keep": th.ones((), dtype=th.float64)}
+        return super().load_state_dict(state_dict, strict=strict, assign=assign)
 
     def make_q_net(self) -> RecurrentQNetwork:
         """A new network with its own features extractor."""
@@ -689,7 +730,10 @@ class RecurrentDQNPolicy(BasePolicy):
         self, observation: PyTorchObs, lstm_states: TorchRNNStates, episode_starts: th.Tensor, deterministic: bool = True
     ) -> tuple[th.Tensor, TorchRNNStates]:
         # Greedy actions come from the weight average when there is one; exploration acts with the online network.
-        net = self.q_net_average if deterministic and self.q_net_average is not None else self.q_net
+        net = self.q_net
+        if deterministic and self.q_net_average is not None:
+            self.sync_average()
+            net = self.q_net_average
         q_values, states = net(observation, lstm_states, episode_starts)
         # The Q head has one output per action index; the env's actions start at ``action_space.start``.
         actions = q_values.argmax(dim=1).reshape(-1)
