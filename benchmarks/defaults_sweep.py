@@ -105,6 +105,12 @@ CONFIGS.update(
         "0.3-dq": {**CONFIGS["defaults-0.3"], "double_q": True},
         "0.3-lin": {**CONFIGS["defaults-0.3"], "learning_rate": "lin_1e-3"},
         "0.3-seq20": {**CONFIGS["defaults-0.3"], "sequence_length": 20},
+        # Double Q with what might give back CartPoleNoVel's speed of learning: 3-step returns, 20-step windows.
+        "0.3-dq-n3": {**CONFIGS["defaults-0.3"], "double_q": True, "n_steps": 3},
+        "0.3-dq-seq20": {**CONFIGS["defaults-0.3"], "double_q": True, "sequence_length": 20},
+        # Double Q raises the best evaluations but the greedy policy still swings: longer weight-average windows
+        # (the library's 0.0005 is the run's own curve), evaluated beside it in the same run.
+        "0.3-dq-averages": {**CONFIGS["defaults-0.3"], "double_q": True, "_averages": [0.002, 0.0002, 0.0001]},
         "dqn-zoo": {"_algo": "dqn", "_zoo_entry": list(ZOO_DQN_ENTRY)},
         "dqn-zoo-64": {"_algo": "dqn", "_zoo_entry": list(ZOO_DQN_ENTRY), "policy_kwargs": {"net_arch": [64]}},
         # A hand-made memory for flickering CartPole: a blank frame is replaced by the last frame seen (a memoryless
@@ -290,12 +296,17 @@ def run_one(env_id: str, seed: int, name: str, kwargs: dict[str, Any], timesteps
     average_curves: dict[str, list[float]] = {str(tau): [] for tau in averages}
 
     def averaged_return(net: Any) -> float:
-        online = model.policy.q_net
-        model.policy.q_net = net
+        # Greedy actions come from the network that predict(deterministic=True) uses: the library's own average when
+        # the run keeps one (average_tau > 0; its queued moves applied first, so that predict leaves ``net`` alone).
+        attribute = "q_net_average" if getattr(model.policy, "q_net_average", None) is not None else "q_net"
+        if attribute == "q_net_average":
+            model.policy.sync_average()
+        greedy = getattr(model.policy, attribute)
+        setattr(model.policy, attribute, net)
         try:
             return float(np.mean(greedy_returns(model, env_id, 10_000 + seed, episodes, kwargs, normalize)))
         finally:
-            model.policy.q_net = online
+            setattr(model.policy, attribute, greedy)
 
     class Curve(BaseCallback):
         def _on_step(self) -> bool:

@@ -308,9 +308,7 @@ TASKS: dict[str, Task] = {
 
 
 #: The class defaults of 0.2.0 where 0.3.0 changed them (the suite's ``*_0.2`` rows keep measuring them).
-DEFAULTS_0_2: dict[str, Any] = dict(
-    batch_size=32, train_freq=4, gradient_steps=1, target_update_interval=500, average_tau=0.0, double_q=False
-)
+DEFAULTS_0_2: dict[str, Any] = dict(batch_size=32, train_freq=4, gradient_steps=1, target_update_interval=500, average_tau=0.0)
 
 
 @dataclass(frozen=True)
@@ -373,12 +371,12 @@ ALGOS: dict[str, Algo] = {
             kwargs={**DEFAULTS_0_2, "average_tau": 0.0005},
         ),
         Algo(
-            "adrqn_nodq",
-            "sb3_adrqn `ADRQN`, library defaults but the max of the target net (`double_q=False`: the 0.3.0 "
-            "defaults before double Q joined them), previous action through `PrevActionWrapper`",
+            "adrqn_dq",
+            "sb3_adrqn `ADRQN`, library defaults plus double Q-learning (`double_q=True`), previous action through "
+            "`PrevActionWrapper`",
             prev_action=True,
             model_class="ADRQN",
-            kwargs={"double_q": False},
+            kwargs={"double_q": True},
         ),
         Algo(
             "adrqn_window32",
@@ -420,7 +418,7 @@ IMPROVEMENT_PAIRS = (
     ("adrqn", "rppo"),
     ("adrqn", "rppo_zoo"),
     ("adrqn", "adrqn_0.2"),
-    ("adrqn", "adrqn_nodq"),
+    ("adrqn_dq", "adrqn"),
     ("adrqn_0.2", "drqn_0.2"),
     ("adrqn_0.2_avg", "adrqn_0.2"),
     ("adrqn_window32", "adrqn"),

@@ -206,10 +206,8 @@ def test_class_defaults_serve_small_pomdps():
     model = ADRQN("MlpLstmPolicy", make_flicker_env("CartPole-v1"))
     assert (model.policy.lstm_hidden_size, model.policy.action_embedding_dim) == (64, 16)
     assert model.learning_rate == 1e-3 and model.buffer_size == 50_000 and model.learning_starts == 1_000
-    # Updates in phases: 128 gradient steps on 64 windows every 256 steps, against a target copied once per phase;
-    # double Q (the online net picks the next action), off with Munchausen's soft targets.
-    assert model.tau == 1.0 and model.target_update_interval == 256 and model.double_q and model.n_steps == 1
-    assert not ADRQN("MlpLstmPolicy", make_flicker_env("CartPole-v1"), munchausen=True).double_q
+    # Updates in phases: 128 gradient steps on 64 windows every 256 steps, against a target copied once per phase.
+    assert model.tau == 1.0 and model.target_update_interval == 256 and not model.double_q and model.n_steps == 1
     assert model.train_freq.frequency == 256 and model.gradient_steps == 128 and model.batch_size == 64
     assert model.exploration_fraction == 0.2 and model.exploration_final_eps == 0.02
     assert model.average_tau == 0.0005 and not model.munchausen
@@ -462,7 +460,5 @@ def test_the_cli_vector_defaults_are_the_class_defaults():
     for key, value in VECTOR_DEFAULTS.items():
         if key == "policy_kwargs":
             assert value == dict(VECTOR_SIZES)
-        elif key == "double_q":  # the class default None resolves to True unless munchausen (which VECTOR leaves off)
-            assert defaults[key] is None and value is True and "munchausen" not in VECTOR_DEFAULTS
         else:
             assert defaults[key] == value, key

@@ -166,9 +166,8 @@ class ADRQN(DQN):
         each training window from it instead of zeros (best combined with ``burn_in``). Off by default (the paper's
         zero state); costs ``2 × n_layers × hidden`` floats per transition.
     :param double_q: Double Q-learning (van Hasselt et al. 2016): the online net chooses the next action and the target
-        net values it. ``None`` (default): on, unless ``munchausen`` (whose soft targets take no argmax). On since
-        0.3.0: without it the phase schedule's greedy values overshoot their bound and flickering CartPole's runs
-        stall (docs/results.md); :func:`paper_hyperparameters` turns it off (the paper uses the max of the target net).
+        net values it. Off by default (the paper uses the max of the target net; on top of the 0.3.0 defaults it
+        lifted flickering CartPole and lowered CartPoleNoVel, docs/results.md).
     :param value_rescaling: R2D2's invertible value rescaling ``h(x) = sign(x)(sqrt(|x| + 1) - 1) + 1e-3 x``: the network
         learns ``h(Q)`` and the targets are ``h(Σ γ^k r + γ^m h⁻¹(Q⁻))``, so that returns of a few hundred fit the
         output range of a small LSTM head. On by default (it measured best on the small POMDPs, docs/adrqn.md);
@@ -191,7 +190,7 @@ class ADRQN(DQN):
         soft targets ``r_t + α τ clip(log π(a_t|h_t), -1, 0) + γ Σ_a π(a|h_{t+1}) (Q⁻(h_{t+1}, a) - τ log π(a|h_{t+1}))``
         with ``π = softmax(Q⁻ / τ)`` of the target net (values taken before the value rescaling). The log-policy bonus
         is an implicit KL penalty between successive policies, so the greedy policy changes slowly. Off by default.
-        Not combinable with ``double_q=True`` (the default ``None`` turns double Q off with it).
+        Not combinable with ``double_q``.
     :param munchausen_alpha: ``α``, the weight of the log-policy bonus (0.9 in the paper).
     :param entropy_tau: ``τ``, the entropy temperature of the soft targets (0.03 in the paper), in reward units.
     :param stats_window_size: Window size for the rollout logging, specifying the number of episodes to average
@@ -240,7 +239,7 @@ class ADRQN(DQN):
         exploration_final_eps: float = 0.02,
         max_grad_norm: float = 10,
         loss: Literal["huber", "mse"] = "huber",
-        double_q: bool | None = None,
+        double_q: bool = False,
         value_rescaling: bool = True,
         burn_in: int = 0,
         n_steps: int = 1,
@@ -285,8 +284,6 @@ class ADRQN(DQN):
             raise ValueError(f"entropy_tau must be a finite number > 0, got {entropy_tau!r}")
         if munchausen and double_q:
             raise ValueError("munchausen=True and double_q=True do not combine: Munchausen targets are soft (no argmax)")
-        if double_q is None:
-            double_q = not munchausen
         if not callable(learning_rate):  # 0 is allowed: frozen weights (the loss is still computed and logged)
             if (
                 isinstance(learning_rate, bool)
