@@ -7,10 +7,11 @@ Every algorithm runs with its library's defaults (nothing tuned; the RL Zoo's tu
 ``<output>/<task>/<algo>/seed<k>/``: the learning curve of greedy evaluations on a separately seeded eval env
 (``curve.csv``), the final evaluation, wall time, steps/s and versions (``result.json``), and last ``done.json``
 (written atomically), so that a rerun skips finished runs and an interrupted study resumes (a run folder without
-``done.json`` is redone from scratch). The report normalises the final scores per task (0 = random policy, 1 = the
-task's reference maximum) and aggregates them with rliable (IQM with 95% stratified-bootstrap intervals, performance
-profiles, probability of improvement), with per-task tables, learning-curve figures and a section of
-``docs/results.md``.
+``done.json`` is redone from scratch, and so is one whose ``done.json`` was made with other settings: another budget
+or evaluation, another library default or entry keyword, :func:`algo_settings`). The report normalises the final
+scores per task (0 = random policy, 1 = the task's reference maximum) and aggregates them with rliable (IQM with
+95% stratified-bootstrap intervals, performance profiles, probability of improvement), with per-task tables,
+learning-curve figures and a section of ``docs/results.md``.
 
     python benchmarks/pomdp_suite.py --output runs/suite                  # the full study (hours)
     python benchmarks/pomdp_suite.py --output runs/suite --report-only    # tables, figures and docs again
@@ -23,7 +24,9 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import functools
 import importlib.util
+import inspect
 import json
 import math
 import os
@@ -773,10 +776,63 @@ def run_one(
 # The study
 
 
+def algo_class(algo: str) -> type:
+    """The class that :func:`build` trains for ``algo``."""
+    if ALGOS[algo].model_class is not None:
+        import sb3_adrqn
+
+        return cast(type, getattr(sb3_adrqn, cast(str, ALGOS[algo].model_class)))
+    if algo in ("rppo", "rppo_zoo"):
+        from sb3_contrib import RecurrentPPO
+
+        return RecurrentPPO
+    from stable_baselines3 import DQN
+
+    return DQN
+
+
+@functools.cache
+def _algo_settings_json(algo: str) -> str:
+    spec, cls = ALGOS[algo], algo_class(algo)
+    defaults = {
+        name: parameter.default
+        for name, parameter in inspect.signature(cls.__init__).parameters.items()
+        if parameter.default is not inspect.Parameter.empty
+    }
+    settings: dict[str, Any] = {
+        "class": f"{cls.__module__}.{cls.__qualname__}",
+        "defaults": defaults,
+        "kwargs": spec.kwargs,
+        "n_envs": spec.n_envs,
+        "prev_action": spec.prev_action,
+        "frame_stack": spec.frame_stack,
+    }
+    if algo == "rppo_zoo":
+        try:
+            kwargs, n_envs, normalize = zoo_hyperparams()
+            settings["zoo_entry"] = {"entry": list(ZOO_ENTRY), "kwargs": kwargs, "n_envs": n_envs, "normalize": normalize}
+        except ImportError:  # the run itself needs rl_zoo3 and says so
+            settings["zoo_entry"] = {"entry": list(ZOO_ENTRY)}
+    return json.dumps(settings, sort_keys=True, default=repr)
+
+
+def algo_settings(algo: str) -> dict[str, Any]:
+    """
+    What a run of ``algo`` trains with beyond its task and seed: the class, the defaults of its signature, the
+    entry's own keyword arguments and env settings (and the RL Zoo entry it reads). Part of each run's config, so
+    that a rerun after a library default or an entry changed trains again instead of taking the finished run made
+    with other settings for this one.
+    """
+    return cast(dict[str, Any], json.loads(_algo_settings_json(algo)))
+
+
 def run_config(
     task: str, algo: str, seed: int, budget_scale: float = 1.0, eval_episodes: int | None = None, device: str = "cpu"
 ) -> dict[str, Any]:
-    """The settings of one run (its ``done.json`` must have been written with the same, or the run is redone)."""
+    """
+    The settings of one run (its ``done.json`` must have been written with the same, or the run is redone): the
+    task's budget and evaluations, and the algorithm's settings (:func:`algo_settings`).
+    """
     spec = TASKS[task]
     return {
         "task": task,
@@ -787,6 +843,7 @@ def run_config(
         "eval_freq": max(1, round(spec.eval_freq * budget_scale)),
         "eval_episodes": eval_episodes or spec.eval_episodes,
         "final_episodes": eval_episodes or spec.final_episodes,
+        "settings": algo_settings(algo),
     }
 
 
@@ -808,7 +865,8 @@ def suite_jobs(
                 continue
             for seed in seeds:
                 config = run_config(task, algo, seed, budget_scale, eval_episodes, device)
-                kwargs = dict(config, output=str(output), save_model=save_models)
+                run_kwargs = {k: v for k, v in config.items() if k != "settings"}  # build() applies the settings
+                kwargs = dict(run_kwargs, output=str(output), save_model=save_models)
                 jobs.append(
                     Job(run_one, kwargs, run_dir(output, task, algo, seed) / "done.json", config, f"{task}/{algo}/seed{seed}")
                 )

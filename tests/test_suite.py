@@ -176,6 +176,16 @@ def test_runner_writes_skips_finished_and_redoes_half_written_runs(tmp_path, loc
     adrqn = out / "FlickerCartPole-v1" / "adrqn" / "seed0" / "result.json"
     assert adrqn.stat().st_mtime_ns == mtimes[adrqn]
 
+    # A run made with another library default (an older release's done.json, say) is not taken for this one.
+    done_file = out / "FlickerCartPole-v1" / "adrqn" / "seed0" / "done.json"
+    done = json.loads(done_file.read_text())
+    assert done["config"]["settings"]["defaults"]["average_tau"] == 0.0005 and done["config"]["settings"]["kwargs"] == {}
+    done["config"]["settings"]["defaults"]["average_tau"] = 0.0
+    done_file.write_text(json.dumps(done))
+    changed = suite.run_suite(out, **TINY)
+    assert changed.ran == ["FlickerCartPole-v1/adrqn/seed0"] and changed.skipped == ["FlickerCartPole-v1/dqn/seed0"]
+    assert json.loads(done_file.read_text())["config"]["settings"]["defaults"]["average_tau"] == 0.0005
+
     # The report of these runs (through the CLI): section with the command, tables, figures.
     docs = tmp_path / "docs"
     (docs).mkdir()
@@ -313,6 +323,17 @@ def test_rppo_zoo_reads_the_zoo_entry():
     assert isinstance(model.get_env(), VecNormalize) and model.n_envs == 8 and model.gamma == 0.98
     assert isinstance(eval_env, VecNormalize) and not eval_env.training and not eval_env.norm_reward
     assert not suite.ALGOS["rppo_zoo"].runs_on("FlickerCartPole-v1")
+
+
+def test_algo_settings_name_the_class_its_defaults_and_the_entry():
+    settings = suite.algo_settings("adrqn_0.2")
+    assert settings["class"] == "sb3_adrqn.adrqn.adrqn.ADRQN" and settings["defaults"]["gradient_steps"] == 128
+    assert settings["kwargs"] == json.loads(json.dumps(suite.DEFAULTS_0_2)) and settings["prev_action"]
+    assert suite.algo_settings("dqn_stack4")["frame_stack"] == 4
+    assert suite.algo_settings("rppo")["class"].endswith("RecurrentPPO") and suite.algo_settings("rppo")["n_envs"] == 8
+    assert suite.algo_settings("rppo_zoo")["zoo_entry"]["entry"] == list(suite.ZOO_ENTRY)
+    assert suite.algo_settings("adrqn") != suite.algo_settings("adrqn_dq")
+    json.dumps(suite.run_config("TMaze-v0", "adrqn", 0))  # plain JSON, as done.json holds it
 
 
 def test_versions_name_the_code_that_ran():
