@@ -796,7 +796,7 @@ def _algo_settings_json(algo: str) -> str:
     spec, cls = ALGOS[algo], algo_class(algo)
     defaults = {
         name: parameter.default
-        for name, parameter in inspect.signature(cls.__init__).parameters.items()
+        for name, parameter in inspect.signature(cls).parameters.items()
         if parameter.default is not inspect.Parameter.empty
     }
     settings: dict[str, Any] = {
