@@ -418,6 +418,7 @@ ALGOS: dict[str, Algo] = {
 #: Pairs ``(X, Y)`` whose probability of improvement P(X > Y) the report gives.
 IMPROVEMENT_PAIRS = (
     ("adrqn", "drqn"),
+    ("adrqn", "ddrqn"),
     ("adrqn", "rppo"),
     ("adrqn", "rppo_zoo"),
     ("adrqn", "adrqn_0.2"),
