@@ -501,13 +501,10 @@ def build(algo: str, task: str, seed: int, device: str = "cpu") -> tuple[Any, An
     :param device: Torch device (``"cpu"``: these networks are small, and one-step acting is faster on a CPU).
     :return: ``(model, eval_env, settings)``, ``settings`` saying what was passed beyond the env and the seed.
     """
-    from sb3_contrib import RecurrentPPO
-    from stable_baselines3 import DQN
     from stable_baselines3.common.base_class import BaseAlgorithm
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import VecFrameStack, VecNormalize
 
-    from sb3_adrqn import ADRQN, DDRQN, DRQN
     from sb3_adrqn.wrappers import PrevActionWrapper
 
     spec, env_id = ALGOS[algo], TASKS[task].env_id
@@ -524,16 +521,16 @@ def build(algo: str, task: str, seed: int, device: str = "cpu") -> tuple[Any, An
         env = VecNormalize(env, **normalize_kwargs)
         eval_env = VecNormalize(eval_env, **{**normalize_kwargs, "training": False, "norm_reward": False})
     model: BaseAlgorithm
+    cls = algo_class(algo)
     if spec.model_class is not None:
-        cls = {"ADRQN": ADRQN, "DRQN": DRQN, "DDRQN": DDRQN}[spec.model_class]
         model = cls("MlpLstmPolicy", env, seed=seed, device=device, **kwargs)
     elif algo in ("rppo", "rppo_zoo"):
         policy = kwargs.pop("policy", "MlpLstmPolicy")
-        model = RecurrentPPO(policy, env, seed=seed, device=device, **kwargs)
+        model = cls(policy, env, seed=seed, device=device, **kwargs)
         if kwargs:
             kwargs["policy"] = policy  # the Zoo entry's, for the record
     else:
-        model = DQN("MlpPolicy", env, seed=seed, device=device)
+        model = cls("MlpPolicy", env, seed=seed, device=device)
     settings = {
         "n_envs": n_envs,
         "prev_action": spec.prev_action,

@@ -667,17 +667,17 @@ class RecurrentDQNPolicy(BasePolicy):
 
     def sync_average(self) -> None:
         """Apply the queued moves of the weight average (a no-op without an average or with none queued)."""
-        if self.q_net_average is None or self.average_keep.item() == 1.0:
+        if self.q_net_average is None:
             return
-        keep = self.average_keep.item()
+        keep = self.average_keep.item()  # read once (a device sync on a GPU)
+        if keep == 1.0:
+            return
         with th.no_grad():  # in place under no_grad: the version counters move, so acting caches see the writes
-            if keep == 0.0:
-                for average, online in zip(self.q_net_average.parameters(), self.q_net.parameters(), strict=True):
+            for average, online in zip(self.q_net_average.parameters(), self.q_net.parameters(), strict=True):
+                if keep == 0.0:
                     average.copy_(online)
-            else:
-                weight = 1.0 - keep
-                for average, online in zip(self.q_net_average.parameters(), self.q_net.parameters(), strict=True):
-                    average.lerp_(online, weight)
+                else:
+                    average.lerp_(online, 1.0 - keep)
         self.average_keep.fill_(1.0)
 
     def load_state_dict(self, state_dict: Mapping[str, Any], strict: bool = True, assign: bool = False) -> Any:
@@ -686,7 +686,7 @@ class RecurrentDQNPolicy(BasePolicy):
         queued, when the average was always up to date) loads as up to date.
         """
         if self.q_net_average is not None and "average_keep" not in state_dict:
-            state_dict = {**state_dict, "average_keep": th.ones((), dtype=th.float64)}
+            state_dict = {**state_dict, "average_keep": th.ones_like(self.average_keep)}
         return super().load_state_dict(state_dict, strict=strict, assign=assign)
 
     def make_q_net(self) -> RecurrentQNetwork:
