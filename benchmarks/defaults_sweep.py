@@ -111,6 +111,12 @@ CONFIGS.update(
         # Double Q raises the best evaluations but the greedy policy still swings: longer weight-average windows
         # (the library's 0.0005 is the run's own curve), evaluated beside it in the same run.
         "0.3-dq-averages": {**CONFIGS["defaults-0.3"], "double_q": True, "_averages": [0.002, 0.0002, 0.0001]},
+        # The peaks are reached but not held, with greedy values past their bound (1 / (1 - γ) = 100): layer
+        # normalisation of the LSTM output before the head (Gallici et al. 2024: it keeps TD learning stable), alone
+        # and with double Q; and a slower target (copied every 4 phases instead of every phase).
+        "0.3-ln": {**CONFIGS["defaults-0.3"], "policy_kwargs": {"layer_norm": True}},
+        "0.3-dq-ln": {**CONFIGS["defaults-0.3"], "double_q": True, "policy_kwargs": {"layer_norm": True}},
+        "0.3-t1024": {**CONFIGS["defaults-0.3"], "target_update_interval": 1024},
         "dqn-zoo": {"_algo": "dqn", "_zoo_entry": list(ZOO_DQN_ENTRY)},
         "dqn-zoo-64": {"_algo": "dqn", "_zoo_entry": list(ZOO_DQN_ENTRY), "policy_kwargs": {"net_arch": [64]}},
         # A hand-made memory for flickering CartPole: a blank frame is replaced by the last frame seen (a memoryless

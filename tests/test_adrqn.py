@@ -268,6 +268,37 @@ def test_dueling_head():
     assert model._n_updates > 0
 
 
+@pytest.mark.parametrize("dueling", [False, True])
+def test_layer_norm_head(tmp_path, dueling):
+    env = make_flicker_env("CartPole-v1", seed=0)
+    kwargs = dict(SMALL, layer_norm=True, dueling=dueling, net_arch=[8])
+    model = ADRQN("MlpLstmPolicy", env, policy_kwargs=kwargs, seed=0, **FAST)
+    head = model.q_net.q_net
+    assert isinstance(head[0], th.nn.LayerNorm) and head[0].normalized_shape == (16,)
+    latent = th.randn(5, 16)
+    th.testing.assert_close(head(latent), head[1:](th.nn.functional.layer_norm(latent, (16,))))  # fresh affine: 1, 0
+    model.learn(200)
+    assert model._n_updates > 0
+    model.save(tmp_path / "model.zip")
+    loaded = ADRQN.load(tmp_path / "model.zip")
+    assert loaded.policy.layer_norm and isinstance(loaded.q_net.q_net[0], th.nn.LayerNorm)
+    env.seed(1)
+    obs = env.reset()  # a VecEnv (make_flicker_env's)
+    state, loaded_state = None, None
+    for _ in range(20):  # the same greedy actions and states, step after step
+        action, state = model.predict(obs, state, deterministic=True)
+        loaded_action, loaded_state = loaded.predict(obs, loaded_state, deterministic=True)
+        np.testing.assert_array_equal(action, loaded_action)
+        np.testing.assert_array_equal(state[0], loaded_state[0])
+        obs, *_ = env.step(action)
+    # Without it the head keeps the state-dict keys of earlier versions (checkpoints load as before).
+    plain = ADRQN("MlpLstmPolicy", env, policy_kwargs=dict(SMALL, net_arch=[8]), **FAST)
+    assert not plain.policy.layer_norm
+    assert not any(isinstance(m, th.nn.LayerNorm) for m in plain.q_net.modules())
+    assert "q_net.q_net.0.weight" in plain.policy.state_dict()
+    assert plain.q_net.q_net[0].weight.shape == (8, 16)
+
+
 def test_burn_in_training():
     env = make_flicker_env("CartPole-v1", seed=0)
     model = ADRQN("MlpLstmPolicy", env, policy_kwargs=SMALL, sequence_length=6, burn_in=4, **FAST)

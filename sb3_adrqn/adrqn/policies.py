@@ -88,6 +88,9 @@ class RecurrentQNetwork(BaseModel):
     :param dueling: Dueling head (Wang et al. 2016): ``Q = V + A - mean_a A``, each stream with ``net_arch``.
     :param lstm_kwargs: Extra keyword arguments for the ``nn.LSTM`` layers (e.g. ``dropout``, ``bias``), as in
         sb3-contrib's ``RecurrentPPO``; see :func:`check_lstm_kwargs`.
+    :param layer_norm: Normalise the LSTM output (``nn.LayerNorm``, with its affine weights) before the Q head, the
+        layer normalisation that stabilises TD learning in Gallici et al. (2024, *Simplifying Deep Temporal
+        Difference Learning*); part of :attr:`q_net` (the head), so the acting cache and the states are unchanged.
     """
 
     action_space: spaces.Discrete
@@ -111,11 +114,13 @@ class RecurrentQNetwork(BaseModel):
         normalize_images: bool = True,
         dueling: bool = False,
         lstm_kwargs: dict[str, Any] | None = None,
+        layer_norm: bool = False,
     ) -> None:
         super().__init__(
             observation_space, action_space, features_extractor=features_extractor, normalize_images=normalize_images
         )
         self.dueling = dueling
+        self.layer_norm = bool(layer_norm)
         self.lstm_hidden_size = lstm_hidden_size = int(lstm_hidden_size)
         self.n_lstm_layers = n_lstm_layers = int(n_lstm_layers)
         self.lstm_kwargs = check_lstm_kwargs(lstm_kwargs)
@@ -135,11 +140,12 @@ class RecurrentQNetwork(BaseModel):
             self.action_lstm = None
         self.state_size = self.lstm_hidden_size + self.action_lstm_hidden_size
         n_actions = int(action_space.n)
-        self.q_net: nn.Module = (
-            DuelingHead(self.state_size, n_actions, self.net_arch, activation_fn)
-            if dueling
-            else nn.Sequential(*create_mlp(self.state_size, n_actions, self.net_arch, activation_fn))
-        )
+        head: list[nn.Module] = [nn.LayerNorm(self.state_size)] if self.layer_norm else []
+        if dueling:
+            head.append(DuelingHead(self.state_size, n_actions, self.net_arch, activation_fn))
+        else:
+            head.extend(create_mlp(self.state_size, n_actions, self.net_arch, activation_fn))
+        self.q_net: nn.Module = head[0] if dueling and not self.layer_norm else nn.Sequential(*head)
         #: The acting step's cached input projections (:attr:`use_acting_cache`).
         self.acting_cache = InputProjectionCache(self._projection_parameters)
 
@@ -410,6 +416,7 @@ class RecurrentQNetwork(BaseModel):
                 activation_fn=self.activation_fn,
                 dueling=self.dueling,
                 lstm_kwargs=self.lstm_kwargs,
+                layer_norm=self.layer_norm,
             )
         )
         return data
@@ -542,6 +549,8 @@ class RecurrentDQNPolicy(BasePolicy):
     :param dueling: Dueling Q head (value and advantage streams after the LSTM); off by default (the paper's head).
     :param lstm_kwargs: Extra keyword arguments for the ``nn.LSTM`` layers, e.g. ``dict(dropout=0.1)`` between stacked
         layers (as sb3-contrib's ``RecurrentPPO`` takes them).
+    :param layer_norm: Layer normalisation of the LSTM output before the Q head (:class:`RecurrentQNetwork`); off by
+        default.
     :param weight_average: Also keep :attr:`q_net_average`, a weight average of the online network that greedy
         (``deterministic=True``) actions come from; set by ADRQN's ``average_tau`` (which moves it).
     """
@@ -569,6 +578,7 @@ class RecurrentDQNPolicy(BasePolicy):
         action_lstm_hidden_size: int | None = None,
         dueling: bool = False,
         lstm_kwargs: dict[str, Any] | None = None,
+        layer_norm: bool = False,
         weight_average: bool = False,
     ) -> None:
         if not isinstance(action_space, spaces.Discrete):
@@ -602,6 +612,7 @@ class RecurrentDQNPolicy(BasePolicy):
         self.action_lstm_hidden_size = action_lstm_hidden_size
         self.dueling = dueling
         self.lstm_kwargs = check_lstm_kwargs(lstm_kwargs)
+        self.layer_norm = bool(layer_norm)
         self.weight_average = bool(weight_average)
         #: The keyword arguments of every :class:`RecurrentQNetwork` this policy builds (as SB3's ``DQNPolicy.net_args``;
         #: the features extractor is made per network).
@@ -615,6 +626,7 @@ class RecurrentDQNPolicy(BasePolicy):
             normalize_images=self.normalize_images,
             dueling=self.dueling,
             lstm_kwargs=self.lstm_kwargs,
+            layer_norm=self.layer_norm,
         )
         self._build(lr_schedule)
 
