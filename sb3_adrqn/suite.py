@@ -382,6 +382,14 @@ ALGOS: dict[str, Algo] = {
             kwargs={"double_q": True},
         ),
         Algo(
+            "adrqn_ln",
+            "sb3_adrqn `ADRQN`, library defaults plus layer normalisation of the LSTM output before the Q head "
+            "(`policy_kwargs=dict(layer_norm=True)`), previous action through `PrevActionWrapper`",
+            prev_action=True,
+            model_class="ADRQN",
+            kwargs={"policy_kwargs": {"layer_norm": True}},
+        ),
+        Algo(
             "adrqn_window32",
             "sb3_adrqn `ADRQN`, library defaults but training windows of 32 steps (`sequence_length=32`), longer "
             "than the T-maze's 20-step corridor",
@@ -423,6 +431,7 @@ IMPROVEMENT_PAIRS = (
     ("adrqn", "rppo_zoo"),
     ("adrqn", "adrqn_0.2"),
     ("adrqn_dq", "adrqn"),
+    ("adrqn_ln", "adrqn"),
     ("adrqn_0.2", "drqn_0.2"),
     ("adrqn_0.2_avg", "adrqn_0.2"),
     ("adrqn_window32", "adrqn"),
