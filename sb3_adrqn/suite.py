@@ -1217,6 +1217,18 @@ def task_table(task: str, runs: list[dict[str, Any]], randoms: dict[str, float])
     return "\n".join(lines)
 
 
+def algo_color(algo: str) -> tuple[float, float, float, float]:
+    """
+    The colour of ``algo`` in every figure: its place in :data:`ALGOS` picks one of matplotlib's ``tab20`` colours,
+    the ten strong ones first and then their light shades, so that up to 20 algorithms never share a colour
+    (``tab10`` has ten: the later algorithms used to share its last one).
+    """
+    import matplotlib.pyplot as plt
+
+    index = list(ALGOS).index(algo) % 20
+    return tuple(plt.cm.tab20(2 * index if index < 10 else 2 * (index - 10) + 1))
+
+
 def plot_curves(task: str, runs: list[dict[str, Any]], randoms: dict[str, float], path: Path) -> bool:
     """Learning curves of ``task``: mean ± std over seeds of the greedy evaluations, per algorithm."""
     import matplotlib
@@ -1227,7 +1239,7 @@ def plot_curves(task: str, runs: list[dict[str, Any]], randoms: dict[str, float]
     spec = TASKS[task]
     fig, ax = plt.subplots(figsize=(7, 4.2))
     drawn = False
-    for index, algo in enumerate(ALGOS):
+    for algo in ALGOS:
         curves = [r["curve"] for r in runs if r["task"] == task and r["algo"] == algo and r["curve"]]
         if not curves:
             continue
@@ -1235,7 +1247,7 @@ def plot_curves(task: str, runs: list[dict[str, Any]], randoms: dict[str, float]
         steps = np.mean([[p["timesteps"] for p in c[:length]] for c in curves], axis=0)
         values = np.array([[p["score"] for p in c[:length]] for c in curves])
         mean, std = values.mean(axis=0), values.std(axis=0)
-        color = plt.cm.tab10(index)
+        color = algo_color(algo)
         seeds = f"{len(curves)} seed" + ("s" if len(curves) != 1 else "")
         ax.plot(steps, mean, color=color, label=f"{algo} (mean ± std over {seeds})")
         ax.fill_between(steps, mean - std, mean + std, color=color, alpha=0.15)
@@ -1265,7 +1277,7 @@ def plot_aggregates(agg: Aggregate, figures: Path) -> list[Path]:
 
     _, _, plot_utils = import_rliable()
     figures.mkdir(parents=True, exist_ok=True)
-    colors = {algo: plt.cm.tab10(list(ALGOS).index(algo)) for algo in agg.algos}
+    colors = {algo: algo_color(algo) for algo in agg.algos}
     fig, _ = plot_utils.plot_interval_estimates(
         agg.point,
         agg.interval,

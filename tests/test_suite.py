@@ -336,6 +336,13 @@ def test_algo_settings_name_the_class_its_defaults_and_the_entry():
     json.dumps(suite.run_config("TMaze-v0", "adrqn", 0))  # plain JSON, as done.json holds it
 
 
+def test_every_algorithm_has_a_colour_of_its_own():
+    colours = [suite.algo_color(algo) for algo in suite.ALGOS]
+    assert len(suite.ALGOS) > 10  # more than tab10 has: they once shared its last colour
+    assert len(set(colours)) == len(colours)
+    assert suite.algo_color("adrqn") == suite.algo_color("adrqn")  # the same in every figure
+
+
 def test_versions_name_the_code_that_ran():
     from sb3_adrqn.suite import versions
 
