@@ -1076,6 +1076,24 @@ def _score_matrices(
     return scores, seeds, dropped
 
 
+def _bootstrap(
+    rly: Any, score_dict: dict[str, Any], func: Callable[..., np.ndarray], reps: int, seed: int
+) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """
+    ``rliable.library.get_interval_estimates`` for each key of ``score_dict`` apart, each from the same ``seed``: an
+    algorithm's (or a pair's) interval depends on its own scores only, not on which others the report holds, and the
+    same runs give the same intervals in every report. rliable's ``StratifiedBootstrap`` draws its resamples from
+    NumPy's global generator whatever ``random_state`` it is given, so that generator is seeded before each key.
+    """
+    points: dict[str, np.ndarray] = {}
+    intervals: dict[str, np.ndarray] = {}
+    for key, value in score_dict.items():
+        np.random.seed(seed)
+        point, interval = rly.get_interval_estimates({key: value}, func, reps=reps, random_state=np.random.RandomState(seed))
+        points[key], intervals[key] = point[key], interval[key]
+    return points, intervals
+
+
 def aggregate(
     runs: list[dict[str, Any]],
     randoms: dict[str, float],
@@ -1139,19 +1157,14 @@ def _aggregate(
             ]
         )
 
-    point, interval = rly.get_interval_estimates(scores, aggregates, reps=reps, random_state=np.random.RandomState(seed))
+    point, interval = _bootstrap(rly, scores, aggregates, reps, seed)
     improvement = {}
     for x, y in IMPROVEMENT_PAIRS:
         pair_tasks = [t for t in TASKS if have_common_seeds(t, (x, y))]
         if not pair_tasks:
             continue
         pair_scores, pair_seeds, _ = _score_matrices(table, [x, y], pair_tasks)
-        p, ci = rly.get_interval_estimates(
-            {f"{x}>{y}": (pair_scores[x], pair_scores[y])},
-            metrics.probability_of_improvement,
-            reps=reps,
-            random_state=np.random.RandomState(seed),
-        )
+        p, ci = _bootstrap(rly, {f"{x}>{y}": (pair_scores[x], pair_scores[y])}, metrics.probability_of_improvement, reps, seed)
         improvement[f"{x}>{y}"] = {
             "point": float(np.asarray(p[f"{x}>{y}"]).reshape(-1)[0]),
             "interval": np.asarray(ci[f"{x}>{y}"]).reshape(-1).tolist(),
@@ -1226,7 +1239,8 @@ def algo_color(algo: str) -> tuple[float, float, float, float]:
     import matplotlib.pyplot as plt
 
     index = list(ALGOS).index(algo) % 20
-    return tuple(plt.cm.tab20(2 * index if index < 10 else 2 * (index - 10) + 1))
+    red, green, blue, alpha = plt.cm.tab20(2 * index if index < 10 else 2 * (index - 10) + 1)
+    return red, green, blue, alpha
 
 
 def plot_curves(task: str, runs: list[dict[str, Any]], randoms: dict[str, float], path: Path) -> bool:

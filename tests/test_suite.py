@@ -272,6 +272,24 @@ def test_aggregate_gives_the_known_iqm_and_probability_of_improvement():
     assert agg.profiles["adrqn"].shape == agg.tau.shape
 
 
+def test_aggregate_intervals_are_reproducible_and_each_algorithms_own():
+    a, b = "FlickerCartPole-v1", "CartPoleNoVel-v1"
+    scores = {
+        "adrqn": {a: [0.1, 0.5, 0.3, 0.9, 0.2], b: [0.5, 0.6, 0.2, 0.8, 0.4]},
+        "drqn": {a: [0.2, 0.4, 0.1, 0.6, 0.3], b: [0.3, 0.7, 0.2, 0.5, 0.1]},
+    }
+    randoms = {a: 0.0, b: 0.0}
+    first = suite.aggregate(_synthetic_runs(scores), randoms, reps=300)
+    np.random.seed(123)  # whatever the global generator held before: rliable draws from it
+    again = suite.aggregate(_synthetic_runs(scores), randoms, reps=300)
+    more = suite.aggregate(_synthetic_runs({**scores, "ddrqn": {a: [0.0, 0.1] * 2 + [0.3], b: [0.2] * 5}}), randoms, reps=300)
+    for other in (again, more):  # the same runs give the same intervals, whoever else is in the report
+        for algo in ("adrqn", "drqn"):
+            np.testing.assert_array_equal(first.interval[algo], other.interval[algo])
+        assert first.improvement["adrqn>drqn"]["interval"] == other.improvement["adrqn>drqn"]["interval"]
+    assert first.improvement["adrqn>drqn"]["interval"][0] < first.improvement["adrqn>drqn"]["interval"][1]
+
+
 def test_aggregate_uses_the_seeds_common_to_the_compared_algorithms():
     a, b = "FlickerCartPole-v1", "CartPoleNoVel-v1"
     runs = _synthetic_runs({"adrqn": {a: [0.1, 0.2, 0.3], b: [0.4, 0.5]}, "dqn": {a: [0.0, 0.0], b: [0.0, 0.0, 0.0]}})
