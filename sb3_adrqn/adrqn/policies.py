@@ -140,12 +140,12 @@ class RecurrentQNetwork(BaseModel):
             self.action_lstm = None
         self.state_size = self.lstm_hidden_size + self.action_lstm_hidden_size
         n_actions = int(action_space.n)
-        head: list[nn.Module] = [nn.LayerNorm(self.state_size)] if self.layer_norm else []
-        if dueling:
-            head.append(DuelingHead(self.state_size, n_actions, self.net_arch, activation_fn))
-        else:
-            head.extend(create_mlp(self.state_size, n_actions, self.net_arch, activation_fn))
-        self.q_net: nn.Module = head[0] if dueling and not self.layer_norm else nn.Sequential(*head)
+        head: nn.Module = (
+            DuelingHead(self.state_size, n_actions, self.net_arch, activation_fn)
+            if dueling
+            else nn.Sequential(*create_mlp(self.state_size, n_actions, self.net_arch, activation_fn))
+        )
+        self.q_net: nn.Module = nn.Sequential(nn.LayerNorm(self.state_size), head) if self.layer_norm else head
         #: The acting step's cached input projections (:attr:`use_acting_cache`).
         self.acting_cache = InputProjectionCache(self._projection_parameters)
 
