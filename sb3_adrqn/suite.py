@@ -315,7 +315,12 @@ TASKS: dict[str, Task] = {
 DEFAULTS_0_3: dict[str, Any] = dict(policy_kwargs={"layer_norm": False})
 #: The class defaults of 0.2.0 where 0.3.0 and 0.4.0 changed them (the suite's ``*_0.2`` rows keep measuring them).
 DEFAULTS_0_2: dict[str, Any] = dict(
-    batch_size=32, train_freq=4, gradient_steps=1, target_update_interval=500, average_tau=0.0, policy_kwargs={"layer_norm": False}
+    batch_size=32,
+    train_freq=4,
+    gradient_steps=1,
+    target_update_interval=500,
+    average_tau=0.0,
+    policy_kwargs={"layer_norm": False},
 )
 
 
@@ -414,6 +419,12 @@ ALGOS: dict[str, Algo] = {
         ),
         Algo("drqn", "sb3_adrqn `DRQN`, library defaults (observations only)", model_class="DRQN"),
         Algo(
+            "drqn_0.3",
+            "sb3_adrqn `DRQN` with the class defaults of 0.3.0 (observations only, no layer normalisation)",
+            model_class="DRQN",
+            kwargs=dict(DEFAULTS_0_3),
+        ),
+        Algo(
             "drqn_0.2",
             "sb3_adrqn `DRQN` with the class defaults of 0.2.0 (observations only)",
             model_class="DRQN",
@@ -424,6 +435,14 @@ ALGOS: dict[str, Algo] = {
             "sb3_adrqn `DDRQN`, library defaults, previous action through `PrevActionWrapper`",
             prev_action=True,
             model_class="DDRQN",
+        ),
+        Algo(
+            "ddrqn_0.3",
+            "sb3_adrqn `DDRQN` with the class defaults of 0.3.0 (no layer normalisation), previous action through "
+            "`PrevActionWrapper`",
+            prev_action=True,
+            model_class="DDRQN",
+            kwargs=dict(DEFAULTS_0_3),
         ),
         Algo("rppo", "sb3-contrib `RecurrentPPO`, library defaults, 8 envs", n_envs=8),
         Algo(
@@ -447,6 +466,8 @@ IMPROVEMENT_PAIRS = (
     ("adrqn_dq", "adrqn"),
     ("adrqn_ln", "adrqn"),
     ("adrqn", "adrqn_0.3"),
+    ("drqn", "drqn_0.3"),
+    ("ddrqn", "ddrqn_0.3"),
     ("adrqn_0.2", "drqn_0.2"),
     ("adrqn_0.2_avg", "adrqn_0.2"),
     ("adrqn_window32", "adrqn"),

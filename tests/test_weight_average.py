@@ -128,7 +128,7 @@ def test_greedy_actions_come_from_the_average_and_exploration_from_the_online_ne
     agent = model(average_tau=0.01)
     agent.learn(400)
     with th.no_grad():  # make the two networks disagree: the average's head prefers action 1 everywhere
-        head = agent.policy.q_net_average.q_net[-1]
+        head = [m for m in agent.policy.q_net_average.q_net.modules() if isinstance(m, th.nn.Linear)][-1]  # the output
         head.weight.zero_()
         head.bias.copy_(th.tensor([0.0, 1.0]))
     obs = agent.env.reset()
