@@ -310,8 +310,8 @@ TASKS: dict[str, Task] = {
 }
 
 
-#: The class defaults of 0.3.0 where 0.4.0 changed them (the suite's ``adrqn_0.3`` rows keep measuring them): no layer
-#: normalisation before the Q head.
+#: The class defaults of 0.3.0 where 0.4.0 changed them (the suite's ``adrqn_0.3`` and ``ddrqn_0.3`` rows keep
+#: measuring them): no layer normalisation before the Q head (DRQN's default is still without it).
 DEFAULTS_0_3: dict[str, Any] = dict(policy_kwargs={"layer_norm": False})
 #: The class defaults of 0.2.0 where 0.3.0 and 0.4.0 changed them (the suite's ``*_0.2`` rows keep measuring them).
 DEFAULTS_0_2: dict[str, Any] = dict(
@@ -419,10 +419,11 @@ ALGOS: dict[str, Algo] = {
         ),
         Algo("drqn", "sb3_adrqn `DRQN`, library defaults (observations only)", model_class="DRQN"),
         Algo(
-            "drqn_0.3",
-            "sb3_adrqn `DRQN` with the class defaults of 0.3.0 (observations only, no layer normalisation)",
+            "drqn_ln",
+            "sb3_adrqn `DRQN`, library defaults plus layer normalisation of the LSTM output before the Q head "
+            "(`policy_kwargs=dict(layer_norm=True)`; a default of ADRQN and DDRQN since 0.4.0, not of DRQN)",
             model_class="DRQN",
-            kwargs=dict(DEFAULTS_0_3),
+            kwargs={"policy_kwargs": {"layer_norm": True}},
         ),
         Algo(
             "drqn_0.2",
@@ -466,7 +467,9 @@ IMPROVEMENT_PAIRS = (
     ("adrqn_dq", "adrqn"),
     ("adrqn_ln", "adrqn"),
     ("adrqn", "adrqn_0.3"),
-    ("drqn", "drqn_0.3"),
+    ("drqn_ln", "drqn"),
+    ("adrqn", "drqn_ln"),
+    ("adrqn_0.3", "drqn"),
     ("ddrqn", "ddrqn_0.3"),
     ("adrqn_0.2", "drqn_0.2"),
     ("adrqn_0.2_avg", "adrqn_0.2"),

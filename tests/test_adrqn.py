@@ -300,11 +300,19 @@ def test_layer_norm_head(tmp_path, dueling):
 
 
 def test_layer_norm_is_the_default_for_vector_observations(tmp_path):
-    # Vector observations: on, written into the policy_kwargs the model saves; DRQN and DDRQN too.
-    for cls in (ADRQN, DRQN, DDRQN):
+    # Vector observations with the previous action as an input (ADRQN, DDRQN): on, written into the policy_kwargs the
+    # model saves. Without it (DRQN, or ADRQN with action_input="none"): off, as measured.
+    for cls in (ADRQN, DDRQN):
         model = cls("MlpLstmPolicy", make_flicker_env("CartPole-v1", seed=0), policy_kwargs=SMALL, **FAST)
         assert model.policy_kwargs["layer_norm"] is True and model.policy.layer_norm
         assert isinstance(model.q_net.q_net[0], th.nn.LayerNorm)
+    for model in (
+        DRQN("MlpLstmPolicy", make_flicker_env("CartPole-v1", seed=0), policy_kwargs=SMALL, **FAST),
+        ADRQN("MlpLstmPolicy", make_flicker_env("CartPole-v1", seed=0), policy_kwargs=dict(SMALL, action_input="none")),
+    ):
+        assert model.policy_kwargs["layer_norm"] is False and not model.policy.layer_norm
+    drqn_ln = DRQN("MlpLstmPolicy", make_flicker_env("CartPole-v1", seed=0), policy_kwargs=dict(layer_norm=True))
+    assert drqn_ln.policy.layer_norm
     # What the user gives wins; images (CnnLstmPolicy, or an image space) get the paper's network, without it.
     off = ADRQN("MlpLstmPolicy", make_flicker_env("CartPole-v1", seed=0), policy_kwargs=dict(SMALL, layer_norm=False))
     assert not off.policy.layer_norm

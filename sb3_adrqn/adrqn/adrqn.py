@@ -135,9 +135,9 @@ class ADRQN(DQN):
     Paper: https://arxiv.org/abs/1704.07978. The defaults serve small vector POMDPs (flickering CartPole-sized tasks on
     a CPU: Adam 1e-3, a 50k buffer, learning after 1k steps, updates in phases of 128 gradient steps on 64 windows
     every 256 steps against a target copied once per phase, ε to 0.02 over 20% of training, greedy actions from a
-    Polyak average of the weights, a 64-unit LSTM, a 16-unit action embedding and layer normalisation before the Q
-    head for vector observations; see docs/adrqn.md, "Parameters"); the paper's own settings are
-    :func:`paper_hyperparameters`.
+    Polyak average of the weights, a 64-unit LSTM, a 16-unit action embedding and (with the previous action as an
+    input) layer normalisation before the Q head for vector observations; see docs/adrqn.md, "Parameters"); the
+    paper's own settings are :func:`paper_hyperparameters`.
 
     :param policy: The policy model to use (``MlpLstmPolicy``, ``CnnLstmPolicy``, ``MultiInputLstmPolicy``)
     :param env: The environment to learn from (if registered in Gym, can be str). Action-using variants need the
@@ -210,8 +210,9 @@ class ADRQN(DQN):
         the reported success rate, mean episode length, and mean reward over
     :param tensorboard_log: The log location for tensorboard (if None, no logging)
     :param policy_kwargs: Additional arguments to be passed to the policy on creation (e.g. ``lstm_hidden_size``,
-        ``action_embedding_dim``, ``action_input``, ``layer_norm``). Without ``layer_norm`` the model sets it:
-        on for vector observations, off for images (:func:`~sb3_adrqn.adrqn.policies.default_layer_norm`)
+        ``action_embedding_dim``, ``action_input``, ``layer_norm``). Without ``layer_norm`` the model sets it: on for
+        vector observations with the previous action as an input (ADRQN, DDRQN), off for DRQN and for images
+        (:func:`~sb3_adrqn.adrqn.policies.default_layer_norm`)
     :param verbose: Verbosity level: 0 for no output, 1 for info messages, 2 for debug messages
     :param seed: Seed for the pseudo random generators
     :param device: Device (cpu, cuda, ...) on which the code should be run. ``"auto"`` uses the GPU if possible.
@@ -350,7 +351,7 @@ class ADRQN(DQN):
             # Resolved here, into the policy_kwargs the model saves, not in the policy: a file saved before layer
             # normalisation was a default has no such key and loads with the policy's own default (off), as it trained.
             extractor = self.policy_kwargs.get("features_extractor_class", _default_extractor_class(self.policy_class))
-            self.policy_kwargs["layer_norm"] = default_layer_norm(self.observation_space, extractor)
+            self.policy_kwargs["layer_norm"] = default_layer_norm(self.observation_space, extractor, action_input)
         self.sequence_length = int(sequence_length)
         self.loss = loss
         self.double_q = bool(double_q)

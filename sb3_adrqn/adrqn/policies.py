@@ -73,14 +73,17 @@ def default_network_sizes(
 
 
 def default_layer_norm(
-    observation_space: spaces.Space, features_extractor_class: type[BaseFeaturesExtractor] | None = None
+    observation_space: spaces.Space,
+    features_extractor_class: type[BaseFeaturesExtractor] | None = None,
+    action_input: ActionInput = "coupled",
 ) -> bool:
     """
     The ``layer_norm`` that :class:`~sb3_adrqn.ADRQN` gives a policy when ``policy_kwargs`` leaves it out: on for
-    vector observations (it measured better on the small POMDPs, docs/results.md), off for image networks (the paper's
-    network; unmeasured there).
+    vector observations with the previous action as an input (ADRQN, DDRQN: it measured better on the small POMDPs),
+    off without it (DRQN, ``action_input="none"``: it measured worse) and for image networks (the paper's network;
+    unmeasured there). docs/results.md, "The 0.4.0 defaults".
     """
-    return not uses_image_network(observation_space, features_extractor_class)
+    return action_input != "none" and not uses_image_network(observation_space, features_extractor_class)
 
 
 class RecurrentQNetwork(BaseModel):
