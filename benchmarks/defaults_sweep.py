@@ -273,9 +273,7 @@ def run_one(env_id: str, seed: int, name: str, kwargs: dict[str, Any], timesteps
     recurrent = kwargs.get("_algo") != "dqn"  # ADRQN (the candidates) or SB3's DQN (the references)
     settings = {k: v for k, v in kwargs.items() if not k.startswith("_")}
     if recurrent:  # candidates on top of the 0.2.0 class defaults (the sweep's baseline)
-        # DEFAULTS_0_2 turns layer normalisation off (a default since 0.4.0); a candidate's policy_kwargs add to that.
         settings = {**DEFAULTS_0_2, **settings}
-        settings["policy_kwargs"] = {**DEFAULTS_0_2["policy_kwargs"], **settings.get("policy_kwargs", {})}
     if "_zoo_entry" in kwargs:  # an RL Zoo entry, read from rl_zoo3's files; the candidate's own keys win
         zoo, _, _ = zoo_hyperparams(tuple(kwargs["_zoo_entry"]))
         zoo.pop("policy")

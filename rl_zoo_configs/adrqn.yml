@@ -34,10 +34,10 @@ atari:
   policy_kwargs: "dict(optimizer_class=th.optim.Adadelta, optimizer_kwargs=dict(rho=0.95))"
 
 # CartPole without the velocity entries (the Zoo's CartPoleNoVel-v1): needs memory to balance.
-# The class defaults (0.4.0), spelled out: the update in phases (128 updates of 64 windows every 256 steps, the
-# target copied once per phase, like the Zoo's tuned DQN CartPole entries), greedy actions from a Polyak average
-# of the weights (0.3.0: final 446 +- 78 over 5 seeds at 50k steps against 116 +- 44 with the 0.2.0 defaults) and
-# layer normalisation before the Q head (0.4.0: 449 +- 48 against 384 +- 127 over 10 seeds; docs/results.md).
+# The class defaults (0.3.0), spelled out: the update in phases (128 updates of 64 windows every 256 steps, the
+# target copied once per phase, like the Zoo's tuned DQN CartPole entries) and greedy actions from a Polyak average
+# of the weights: final 446 +- 78 over 5 seeds at 50k steps against 116 +- 44 with the 0.2.0 defaults
+# (docs/results.md, POMDP suite).
 CartPoleNoVel-v1:
   env_wrapper:
     - sb3_adrqn.wrappers.PrevActionWrapper
@@ -55,7 +55,7 @@ CartPoleNoVel-v1:
   exploration_final_eps: 0.02
   sequence_length: 10
   average_tau: 0.0005
-  policy_kwargs: "dict(lstm_hidden_size=64, action_embedding_dim=16, layer_norm=True)"
+  policy_kwargs: "dict(lstm_hidden_size=64, action_embedding_dim=16)"
 
 # CartPole-v1 with each observation blanked with probability 0.5 (registered by sb3_adrqn).
 FlickerCartPole-v1:
@@ -75,7 +75,7 @@ FlickerCartPole-v1:
   exploration_final_eps: 0.02
   sequence_length: 10
   average_tau: 0.0005
-  policy_kwargs: "dict(lstm_hidden_size=64, action_embedding_dim=16, layer_norm=True)"
+  policy_kwargs: "dict(lstm_hidden_size=64, action_embedding_dim=16)"
 
 # MinAtar Breakout (pip install minatar) with flicker 0.5: a pixel POMDP that trains on a CPU.
 MinAtar/Breakout-v1:

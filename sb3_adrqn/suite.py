@@ -310,18 +310,8 @@ TASKS: dict[str, Task] = {
 }
 
 
-#: The class defaults of 0.3.0 where 0.4.0 changed them (the suite's ``adrqn_0.3`` and ``ddrqn_0.3`` rows keep
-#: measuring them): no layer normalisation before the Q head (DRQN's default is still without it).
-DEFAULTS_0_3: dict[str, Any] = dict(policy_kwargs={"layer_norm": False})
-#: The class defaults of 0.2.0 where 0.3.0 and 0.4.0 changed them (the suite's ``*_0.2`` rows keep measuring them).
-DEFAULTS_0_2: dict[str, Any] = dict(
-    batch_size=32,
-    train_freq=4,
-    gradient_steps=1,
-    target_update_interval=500,
-    average_tau=0.0,
-    policy_kwargs={"layer_norm": False},
-)
+#: The class defaults of 0.2.0 where 0.3.0 changed them (the suite's ``*_0.2`` rows keep measuring them).
+DEFAULTS_0_2: dict[str, Any] = dict(batch_size=32, train_freq=4, gradient_steps=1, target_update_interval=500, average_tau=0.0)
 
 
 @dataclass(frozen=True)
@@ -393,20 +383,11 @@ ALGOS: dict[str, Algo] = {
         ),
         Algo(
             "adrqn_ln",
-            "sb3_adrqn `ADRQN`, the 0.3.0 defaults plus layer normalisation of the LSTM output before the Q head "
-            "(`policy_kwargs=dict(layer_norm=True)`; the library default for vector observations since 0.4.0, so "
-            "now the same runs as `adrqn`), previous action through `PrevActionWrapper`",
+            "sb3_adrqn `ADRQN`, library defaults plus layer normalisation of the LSTM output before the Q head "
+            "(`policy_kwargs=dict(layer_norm=True)`), previous action through `PrevActionWrapper`",
             prev_action=True,
             model_class="ADRQN",
             kwargs={"policy_kwargs": {"layer_norm": True}},
-        ),
-        Algo(
-            "adrqn_0.3",
-            "sb3_adrqn `ADRQN` with the class defaults of 0.3.0: no layer normalisation before the Q head "
-            "(`policy_kwargs=dict(layer_norm=False)`), previous action through `PrevActionWrapper`",
-            prev_action=True,
-            model_class="ADRQN",
-            kwargs=dict(DEFAULTS_0_3),
         ),
         Algo(
             "adrqn_window32",
@@ -421,7 +402,7 @@ ALGOS: dict[str, Algo] = {
         Algo(
             "drqn_ln",
             "sb3_adrqn `DRQN`, library defaults plus layer normalisation of the LSTM output before the Q head "
-            "(`policy_kwargs=dict(layer_norm=True)`; a default of ADRQN and DDRQN since 0.4.0, not of DRQN)",
+            "(`policy_kwargs=dict(layer_norm=True)`)",
             model_class="DRQN",
             kwargs={"policy_kwargs": {"layer_norm": True}},
         ),
@@ -438,12 +419,12 @@ ALGOS: dict[str, Algo] = {
             model_class="DDRQN",
         ),
         Algo(
-            "ddrqn_0.3",
-            "sb3_adrqn `DDRQN` with the class defaults of 0.3.0 (no layer normalisation), previous action through "
-            "`PrevActionWrapper`",
+            "ddrqn_ln",
+            "sb3_adrqn `DDRQN`, library defaults plus layer normalisation of the LSTM output before the Q head "
+            "(`policy_kwargs=dict(layer_norm=True)`), previous action through `PrevActionWrapper`",
             prev_action=True,
             model_class="DDRQN",
-            kwargs=dict(DEFAULTS_0_3),
+            kwargs={"policy_kwargs": {"layer_norm": True}},
         ),
         Algo("rppo", "sb3-contrib `RecurrentPPO`, library defaults, 8 envs", n_envs=8),
         Algo(
@@ -466,11 +447,9 @@ IMPROVEMENT_PAIRS = (
     ("adrqn", "adrqn_0.2"),
     ("adrqn_dq", "adrqn"),
     ("adrqn_ln", "adrqn"),
-    ("adrqn", "adrqn_0.3"),
     ("drqn_ln", "drqn"),
-    ("adrqn", "drqn_ln"),
-    ("adrqn_0.3", "drqn"),
-    ("ddrqn", "ddrqn_0.3"),
+    ("ddrqn_ln", "ddrqn"),
+    ("adrqn_ln", "drqn_ln"),
     ("adrqn_0.2", "drqn_0.2"),
     ("adrqn_0.2_avg", "adrqn_0.2"),
     ("adrqn_window32", "adrqn"),

@@ -259,7 +259,7 @@ def test_double_q_target_uses_online_argmax_and_target_values():
 
 def test_dueling_head():
     env = make_flicker_env("CartPole-v1", seed=0)
-    model = ADRQN("MlpLstmPolicy", env, policy_kwargs=dict(SMALL, dueling=True, net_arch=[8], layer_norm=False), **FAST)
+    model = ADRQN("MlpLstmPolicy", env, policy_kwargs=dict(SMALL, dueling=True, net_arch=[8]), **FAST)
     head = model.q_net.q_net
     latent = th.randn(5, 16)
     value, advantage = head.value(latent), head.advantage(latent)
@@ -292,44 +292,11 @@ def test_layer_norm_head(tmp_path, dueling):
         np.testing.assert_array_equal(state[0], loaded_state[0])
         obs, *_ = env.step(action)
     # Without it the head keeps the state-dict keys of earlier versions (checkpoints load as before).
-    plain = ADRQN("MlpLstmPolicy", env, policy_kwargs=dict(SMALL, net_arch=[8], layer_norm=False), **FAST)
+    plain = ADRQN("MlpLstmPolicy", env, policy_kwargs=dict(SMALL, net_arch=[8]), **FAST)
     assert not plain.policy.layer_norm
     assert not any(isinstance(m, th.nn.LayerNorm) for m in plain.q_net.modules())
     assert "q_net.q_net.0.weight" in plain.policy.state_dict()
     assert plain.q_net.q_net[0].weight.shape == (8, 16)
-
-
-def test_layer_norm_is_the_default_for_vector_observations(tmp_path):
-    # Vector observations with the previous action as an input (ADRQN, DDRQN): on, written into the policy_kwargs the
-    # model saves. Without it (DRQN, or ADRQN with action_input="none"): off, as measured.
-    for cls in (ADRQN, DDRQN):
-        model = cls("MlpLstmPolicy", make_flicker_env("CartPole-v1", seed=0), policy_kwargs=SMALL, **FAST)
-        assert model.policy_kwargs["layer_norm"] is True and model.policy.layer_norm
-        assert isinstance(model.q_net.q_net[0], th.nn.LayerNorm)
-    for model in (
-        DRQN("MlpLstmPolicy", make_flicker_env("CartPole-v1", seed=0), policy_kwargs=SMALL, **FAST),
-        ADRQN("MlpLstmPolicy", make_flicker_env("CartPole-v1", seed=0), policy_kwargs=dict(SMALL, action_input="none")),
-    ):
-        assert model.policy_kwargs["layer_norm"] is False and not model.policy.layer_norm
-    drqn_ln = DRQN("MlpLstmPolicy", make_flicker_env("CartPole-v1", seed=0), policy_kwargs=dict(layer_norm=True))
-    assert drqn_ln.policy.layer_norm
-    # What the user gives wins; images (CnnLstmPolicy, or an image space) get the paper's network, without it.
-    off = ADRQN("MlpLstmPolicy", make_flicker_env("CartPole-v1", seed=0), policy_kwargs=dict(SMALL, layer_norm=False))
-    assert not off.policy.layer_norm
-    tiny = dict(lstm_hidden_size=16, action_embedding_dim=8)
-    for policy in ("CnnLstmPolicy", "MlpLstmPolicy"):  # by the extractor or by the observation space
-        assert not ADRQN(policy, image_env(), policy_kwargs=tiny, **FAST).policy.layer_norm
-    assert ADRQN("CnnLstmPolicy", image_env(), policy_kwargs=dict(tiny, layer_norm=True), **FAST).policy.layer_norm
-    assert paper_hyperparameters(1_000_000)["policy_kwargs"]["layer_norm"] is False
-    # A file saved before the default (its policy_kwargs without the key) loads without layer normalisation, as it
-    # was trained: the saved policy_kwargs, not the new default, build the loaded policy.
-    old = ADRQN("MlpLstmPolicy", make_flicker_env("CartPole-v1", seed=0), policy_kwargs=dict(SMALL, layer_norm=False))
-    del old.policy_kwargs["layer_norm"]
-    old.save(tmp_path / "old.zip")
-    loaded = ADRQN.load(tmp_path / "old.zip")
-    assert "layer_norm" not in loaded.policy_kwargs and not loaded.policy.layer_norm
-    for name, tensor in old.policy.state_dict().items():
-        th.testing.assert_close(loaded.policy.state_dict()[name], tensor)
 
 
 def test_burn_in_training():

@@ -50,40 +50,18 @@ def has_image_observations(observation_space: spaces.Space) -> bool:
     return any(is_image_space(part, check_channels=False) for part in parts)
 
 
-def uses_image_network(
-    observation_space: spaces.Space, features_extractor_class: type[BaseFeaturesExtractor] | None = None
-) -> bool:
-    """
-    Whether a network for ``observation_space`` gets the image defaults: the observations hold an image or the
-    extractor is convolutional (:class:`PaperCNN`, ``CnnLstmPolicy``).
-    """
-    return has_image_observations(observation_space) or (
-        features_extractor_class is not None and issubclass(features_extractor_class, PaperCNN)
-    )
-
-
 def default_network_sizes(
     observation_space: spaces.Space, features_extractor_class: type[BaseFeaturesExtractor] | None = None
 ) -> dict[str, int]:
     """
-    The ``lstm_hidden_size`` and ``action_embedding_dim`` that ``None`` stands for: :data:`IMAGE_SIZES` for an image
-    network (:func:`uses_image_network`), else :data:`VECTOR_SIZES`.
+    The ``lstm_hidden_size`` and ``action_embedding_dim`` that ``None`` stands for: :data:`IMAGE_SIZES` when the
+    observations hold an image or the extractor is convolutional (:class:`PaperCNN`, ``CnnLstmPolicy``), else
+    :data:`VECTOR_SIZES`.
     """
-    return dict(IMAGE_SIZES if uses_image_network(observation_space, features_extractor_class) else VECTOR_SIZES)
-
-
-def default_layer_norm(
-    observation_space: spaces.Space,
-    features_extractor_class: type[BaseFeaturesExtractor] | None = None,
-    action_input: ActionInput = "coupled",
-) -> bool:
-    """
-    The ``layer_norm`` that :class:`~sb3_adrqn.ADRQN` gives a policy when ``policy_kwargs`` leaves it out: on for
-    vector observations with the previous action as an input (ADRQN, DDRQN: it measured better on the small POMDPs),
-    off without it (DRQN, ``action_input="none"``: it measured worse) and for image networks (the paper's network;
-    unmeasured there). docs/results.md, "The 0.4.0 defaults".
-    """
-    return action_input != "none" and not uses_image_network(observation_space, features_extractor_class)
+    image = has_image_observations(observation_space) or (
+        features_extractor_class is not None and issubclass(features_extractor_class, PaperCNN)
+    )
+    return dict(IMAGE_SIZES if image else VECTOR_SIZES)
 
 
 class RecurrentQNetwork(BaseModel):
@@ -571,9 +549,8 @@ class RecurrentDQNPolicy(BasePolicy):
     :param dueling: Dueling Q head (value and advantage streams after the LSTM); off by default (the paper's head).
     :param lstm_kwargs: Extra keyword arguments for the ``nn.LSTM`` layers, e.g. ``dict(dropout=0.1)`` between stacked
         layers (as sb3-contrib's ``RecurrentPPO`` takes them).
-    :param layer_norm: Layer normalisation of the LSTM output before the Q head (:class:`RecurrentQNetwork`). Off here
-        (the policy's default, which files saved before it existed load with); :class:`~sb3_adrqn.ADRQN` turns it on
-        for vector observations when ``policy_kwargs`` leaves it out (:func:`default_layer_norm`).
+    :param layer_norm: Layer normalisation of the LSTM output before the Q head (:class:`RecurrentQNetwork`); off by
+        default.
     :param weight_average: Also keep :attr:`q_net_average`, a weight average of the online network that greedy
         (``deterministic=True``) actions come from; set by ADRQN's ``average_tau`` (which moves it).
     """
