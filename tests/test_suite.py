@@ -383,3 +383,22 @@ def test_effective_hyperparameters_include_the_defaults():
     assert algorithm["batch_size"] == 16 and algorithm["target_update_interval"] == 256  # given, and a class default
     assert algorithm["sequence_length"] == 10 and algorithm["learning_rate"] == 1e-3
     assert (policy["lstm_hidden_size"], policy["action_embedding_dim"]) == (64, 16)  # resolved from None
+
+
+def test_suite_pairs_script_on_the_committed_records(capsys, monkeypatch):
+    # benchmarks/suite_pairs.py: P(X > Y) for any pair on any tasks of a records folder, and a clear error otherwise.
+    spec = importlib.util.spec_from_file_location("suite_pairs", ROOT / "benchmarks" / "suite_pairs.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    folder = str(ROOT / "benchmarks" / "results" / "suite-ln-2026-12-15")
+    monkeypatch.setattr("sys.argv", ["suite_pairs.py", "--output", folder, "--reps", "50", "ddrqn_ln:ddrqn@CartPoleNoVel-v1"])
+    module.main()
+    row = capsys.readouterr().out.strip().splitlines()[-1]
+    assert row.startswith("| ddrqn_ln > ddrqn | CartPoleNoVel-v1 | 5 | ")
+    point = float(row.split("|")[4].split()[0])
+    assert 0.0 <= point <= 1.0
+    for bad in ("nope:ddrqn", "ddrqn_ln:ddrqn@TMaze-v0"):
+        monkeypatch.setattr("sys.argv", ["suite_pairs.py", "--output", folder, bad])
+        with pytest.raises(SystemExit):
+            module.main()
+        assert bad.split("@")[0] in capsys.readouterr().err

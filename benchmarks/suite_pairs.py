@@ -1,0 +1,48 @@
+"""Probabilities of improvement between any two algorithms of a suite records folder, on a chosen set of tasks.
+
+The suite's report gives P(X > Y) for its fixed ``IMPROVEMENT_PAIRS`` over the tasks both ran, and its aggregate
+needs every algorithm on a task; this script asks for any pair on any tasks of the folder (rliable, stratified
+bootstrap, 95% intervals) and prints one markdown row per pair:
+
+    python benchmarks/suite_pairs.py --output benchmarks/results/suite-ln-2026-12-15 \
+        adrqn_ln:adrqn adrqn_ln:adrqn@CartPoleNoVel-v1,FlickerCartPole-v1
+"""
+
+import argparse
+from pathlib import Path
+
+from sb3_adrqn import suite
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--output", type=Path, required=True, help="a suite records folder (runs under it)")
+    parser.add_argument("--reps", type=int, default=2000, help="bootstrap replications")
+    parser.add_argument("pairs", nargs="+", help="X:Y for P(X > Y), optionally @task1,task2 (default: every task of both)")
+    args = parser.parse_args()
+    runs = suite.load_runs(args.output)
+    tasks = sorted({r["task"] for r in runs})
+    randoms = {t: suite.random_score(t, cache=args.output / "random_scores.json") for t in tasks}
+    print("| probability of improvement | tasks | runs per task | P(X > Y) [95% CI] |")
+    print("|---|---|---|---|")
+    for pair in args.pairs:
+        names, _, on = pair.partition("@")
+        x, sep, y = names.partition(":")
+        if not sep or x not in suite.ALGOS or y not in suite.ALGOS:
+            parser.error(f"{pair!r}: expected X:Y with X and Y among {', '.join(suite.ALGOS)}")
+        wanted = on.split(",") if on else tasks
+        unknown = [t for t in wanted if t not in tasks]
+        if unknown:
+            parser.error(f"{pair!r}: no runs of {', '.join(unknown)} under {args.output} (it has {', '.join(tasks)})")
+        mine = [r for r in runs if r["algo"] in (x, y) and r["task"] in wanted]
+        agg = suite.aggregate(mine, randoms, reps=args.reps)
+        p = agg.improvement.get(f"{x}>{y}") if agg is not None else None
+        if p is None:
+            print(f"| {x} > {y} | {', '.join(wanted)} | 0 | no task with runs of both |")
+            continue
+        lo, hi = p["interval"]
+        print(f"| {x} > {y} | {', '.join(p['tasks'])} | {p['runs']} | {p['point']:.2f} [{lo:.2f}, {hi:.2f}] |")
+
+
+if __name__ == "__main__":
+    main()
