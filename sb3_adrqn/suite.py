@@ -35,7 +35,7 @@ import shutil
 import time
 import warnings
 from collections.abc import Callable, Iterator, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, cast
 
@@ -342,21 +342,43 @@ class Algo:
     def runs_on(self, task: str) -> bool:
         return self.tasks is None or task in self.tasks
 
+    def with_layer_norm(self) -> Algo:
+        """The same contender plus layer normalisation of the LSTM output before the Q head, named ``<name>_ln``."""
+        return replace(
+            self,
+            name=f"{self.name}_ln",
+            description=self.description.replace("library defaults", f"library defaults plus {LAYER_NORM_TEXT}", 1),
+            kwargs={**self.kwargs, "policy_kwargs": {**self.kwargs.get("policy_kwargs", {}), "layer_norm": True}},
+        )
+
+
+LAYER_NORM_TEXT = "layer normalisation of the LSTM output before the Q head (`policy_kwargs=dict(layer_norm=True)`)"
+
 
 #: The RL Zoo entry that ``rppo_zoo`` reads from rl_zoo3's shipped ``hyperparams/ppo_lstm.yml``.
 ZOO_ENTRY = ("ppo_lstm.yml", "CartPoleNoVel-v1")
 #: The RL Zoo's tuned DQN entry for CartPole-v1 (``hyperparams/dqn.yml``), the reference of the CartPole benchmarks.
 ZOO_DQN_ENTRY = ("dqn.yml", "CartPole-v1")
 
+#: The three sb3_adrqn classes with their library defaults (each also runs with layer normalisation, ``<name>_ln``).
+ADRQN_DEFAULTS = Algo(
+    "adrqn",
+    "sb3_adrqn `ADRQN`, library defaults, previous action through `PrevActionWrapper`",
+    prev_action=True,
+    model_class="ADRQN",
+)
+DRQN_DEFAULTS = Algo("drqn", "sb3_adrqn `DRQN`, library defaults (observations only)", model_class="DRQN")
+DDRQN_DEFAULTS = Algo(
+    "ddrqn",
+    "sb3_adrqn `DDRQN`, library defaults, previous action through `PrevActionWrapper`",
+    prev_action=True,
+    model_class="DDRQN",
+)
+
 ALGOS: dict[str, Algo] = {
     algo.name: algo
     for algo in (
-        Algo(
-            "adrqn",
-            "sb3_adrqn `ADRQN`, library defaults, previous action through `PrevActionWrapper`",
-            prev_action=True,
-            model_class="ADRQN",
-        ),
+        ADRQN_DEFAULTS,
         Algo(
             "adrqn_0.2",
             "sb3_adrqn `ADRQN` with the class defaults of 0.2.0 (an update of 32 windows every 4 steps, the target "
@@ -381,14 +403,7 @@ ALGOS: dict[str, Algo] = {
             model_class="ADRQN",
             kwargs={"double_q": True},
         ),
-        Algo(
-            "adrqn_ln",
-            "sb3_adrqn `ADRQN`, library defaults plus layer normalisation of the LSTM output before the Q head "
-            "(`policy_kwargs=dict(layer_norm=True)`), previous action through `PrevActionWrapper`",
-            prev_action=True,
-            model_class="ADRQN",
-            kwargs={"policy_kwargs": {"layer_norm": True}},
-        ),
+        ADRQN_DEFAULTS.with_layer_norm(),
         Algo(
             "adrqn_window32",
             "sb3_adrqn `ADRQN`, library defaults but training windows of 32 steps (`sequence_length=32`), longer "
@@ -398,34 +413,16 @@ ALGOS: dict[str, Algo] = {
             tasks=("TMaze-v0",),
             kwargs={"sequence_length": 32},
         ),
-        Algo("drqn", "sb3_adrqn `DRQN`, library defaults (observations only)", model_class="DRQN"),
-        Algo(
-            "drqn_ln",
-            "sb3_adrqn `DRQN`, library defaults plus layer normalisation of the LSTM output before the Q head "
-            "(`policy_kwargs=dict(layer_norm=True)`)",
-            model_class="DRQN",
-            kwargs={"policy_kwargs": {"layer_norm": True}},
-        ),
+        DRQN_DEFAULTS,
+        DRQN_DEFAULTS.with_layer_norm(),
         Algo(
             "drqn_0.2",
             "sb3_adrqn `DRQN` with the class defaults of 0.2.0 (observations only)",
             model_class="DRQN",
             kwargs=dict(DEFAULTS_0_2),
         ),
-        Algo(
-            "ddrqn",
-            "sb3_adrqn `DDRQN`, library defaults, previous action through `PrevActionWrapper`",
-            prev_action=True,
-            model_class="DDRQN",
-        ),
-        Algo(
-            "ddrqn_ln",
-            "sb3_adrqn `DDRQN`, library defaults plus layer normalisation of the LSTM output before the Q head "
-            "(`policy_kwargs=dict(layer_norm=True)`), previous action through `PrevActionWrapper`",
-            prev_action=True,
-            model_class="DDRQN",
-            kwargs={"policy_kwargs": {"layer_norm": True}},
-        ),
+        DDRQN_DEFAULTS,
+        DDRQN_DEFAULTS.with_layer_norm(),
         Algo("rppo", "sb3-contrib `RecurrentPPO`, library defaults, 8 envs", n_envs=8),
         Algo(
             "rppo_zoo",
