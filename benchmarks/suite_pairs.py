@@ -35,7 +35,7 @@ def main() -> None:
         if unknown:
             parser.error(f"{pair!r}: no runs of {', '.join(unknown)} under {args.output} (it has {', '.join(tasks)})")
         mine = [r for r in runs if r["algo"] in (x, y) and r["task"] in wanted]
-        agg = suite.aggregate(mine, randoms, reps=args.reps)
+        agg = suite.aggregate(mine, randoms, reps=args.reps, pairs=[(x, y)])
         p = agg.improvement.get(f"{x}>{y}") if agg is not None else None
         if p is None:
             print(f"| {x} > {y} | {', '.join(wanted)} | 0 | no task with runs of both |")

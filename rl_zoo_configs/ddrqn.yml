@@ -51,7 +51,7 @@ CartPoleNoVel-v1:
   exploration_final_eps: 0.02
   sequence_length: 10
   average_tau: 0.0005
-  policy_kwargs: "dict(lstm_hidden_size=64, action_embedding_dim=16)"
+  policy_kwargs: "dict(lstm_hidden_size=64, action_embedding_dim=16, layer_norm=True)"  # DDRQN's default for vector observations
 
 # CartPole-v1 with each observation blanked with probability 0.5 (registered by sb3_adrqn).
 FlickerCartPole-v1:
@@ -71,7 +71,7 @@ FlickerCartPole-v1:
   exploration_final_eps: 0.02
   sequence_length: 10
   average_tau: 0.0005
-  policy_kwargs: "dict(lstm_hidden_size=64, action_embedding_dim=16)"
+  policy_kwargs: "dict(lstm_hidden_size=64, action_embedding_dim=16, layer_norm=True)"  # DDRQN's default for vector observations
 
 # MinAtar Breakout (pip install minatar) with flicker 0.5: a pixel POMDP that trains on a CPU.
 MinAtar/Breakout-v1:

@@ -342,13 +342,17 @@ class Algo:
     def runs_on(self, task: str) -> bool:
         return self.tasks is None or task in self.tasks
 
-    def with_layer_norm(self) -> Algo:
-        """The same contender plus layer normalisation of the LSTM output before the Q head, named ``<name>_ln``."""
+    def with_layer_norm(self, on: bool = True) -> Algo:
+        """
+        The same contender with layer normalisation of the LSTM output before the Q head given explicitly: on
+        (``<name>_ln``) or off (``<name>_noln``).
+        """
+        words = f"plus {LAYER_NORM_TEXT}" if on else f"without {LAYER_NORM_TEXT}"
         return replace(
             self,
-            name=f"{self.name}_ln",
-            description=self.description.replace("library defaults", f"library defaults plus {LAYER_NORM_TEXT}", 1),
-            kwargs={**self.kwargs, "policy_kwargs": {**self.kwargs.get("policy_kwargs", {}), "layer_norm": True}},
+            name=f"{self.name}_{'ln' if on else 'noln'}",
+            description=self.description.replace("library defaults", f"library defaults {words}", 1),
+            kwargs={**self.kwargs, "policy_kwargs": {**self.kwargs.get("policy_kwargs", {}), "layer_norm": on}},
         )
 
 
@@ -370,7 +374,8 @@ ADRQN_DEFAULTS = Algo(
 DRQN_DEFAULTS = Algo("drqn", "sb3_adrqn `DRQN`, library defaults (observations only)", model_class="DRQN")
 DDRQN_DEFAULTS = Algo(
     "ddrqn",
-    "sb3_adrqn `DDRQN`, library defaults, previous action through `PrevActionWrapper`",
+    "sb3_adrqn `DDRQN`, library defaults (layer normalisation before the Q head included since 0.3.0), previous "
+    "action through `PrevActionWrapper`",
     prev_action=True,
     model_class="DDRQN",
 )
@@ -422,7 +427,18 @@ ALGOS: dict[str, Algo] = {
             kwargs=dict(DEFAULTS_0_2),
         ),
         DDRQN_DEFAULTS,
-        DDRQN_DEFAULTS.with_layer_norm(),
+        replace(
+            DDRQN_DEFAULTS.with_layer_norm(),
+            description="sb3_adrqn `DDRQN` with layer normalisation given explicitly (`policy_kwargs=dict(layer_norm="
+            "True)`): the same computation as `ddrqn`, whose default has it since 0.3.0; the name of the runs made "
+            "before, previous action through `PrevActionWrapper`",
+        ),
+        replace(
+            DDRQN_DEFAULTS.with_layer_norm(False),
+            description="sb3_adrqn `DDRQN`, library defaults without layer normalisation (`policy_kwargs=dict("
+            "layer_norm=False)`: DDRQN's network until 0.3.0 made it the default), previous action through "
+            "`PrevActionWrapper`",
+        ),
         Algo("rppo", "sb3-contrib `RecurrentPPO`, library defaults, 8 envs", n_envs=8),
         Algo(
             "rppo_zoo",
@@ -445,7 +461,8 @@ IMPROVEMENT_PAIRS = (
     ("adrqn_dq", "adrqn"),
     ("adrqn_ln", "adrqn"),
     ("drqn_ln", "drqn"),
-    ("ddrqn_ln", "ddrqn"),
+    ("ddrqn", "ddrqn_noln"),
+    ("ddrqn_ln", "ddrqn_noln"),
     ("adrqn_ln", "drqn_ln"),
     ("adrqn_0.2", "drqn_0.2"),
     ("adrqn_0.2_avg", "adrqn_0.2"),
@@ -829,6 +846,19 @@ def _algo_settings_json(algo: str) -> str:
         "prev_action": spec.prev_action,
         "frame_stack": spec.frame_stack,
     }
+    if spec.model_class is not None:
+        # What the class's policy_kwargs resolve to on vector observations (set in ADRQN.__init__ and the policy,
+        # not in the signature), so that a change of them also redoes the runs.
+        from gymnasium import spaces
+
+        from sb3_adrqn.adrqn.adrqn import ADRQN
+        from sb3_adrqn.adrqn.policies import VECTOR_SIZES, default_layer_norm
+
+        action_input = cast(type[ADRQN], cls).default_action_input
+        settings["vector_policy_defaults"] = {
+            **VECTOR_SIZES,
+            "layer_norm": default_layer_norm(spaces.Box(-1.0, 1.0, (1,)), None, action_input),  # type: ignore[arg-type]
+        }
     if algo == "rppo_zoo":
         try:
             kwargs, n_envs, normalize = zoo_hyperparams()
@@ -1115,6 +1145,7 @@ def aggregate(
     expected: dict[str, Any] | None = None,
     reps: int = 2000,
     seed: int = 0,
+    pairs: Sequence[tuple[str, str]] = IMPROVEMENT_PAIRS,
 ) -> Aggregate | None:
     """
     Normalised final scores and their rliable aggregates. The compared algorithms are those present that run on
@@ -1126,15 +1157,22 @@ def aggregate(
     :param expected: ``tasks``, ``algos`` and ``seeds`` that were asked for (to say what is missing).
     :param reps: Bootstrap replications.
     :param seed: Seed of the bootstrap.
+    :param pairs: The ``(X, Y)`` pairs whose probability of improvement P(X > Y) to give, each over the tasks where
+        both have runs (:data:`IMPROVEMENT_PAIRS` by default).
     :return: ``None`` when no task has runs of every compared algorithm.
     """
     with warnings.catch_warnings():  # rliable hands arch a RandomState, which arch >= 7 deprecates
         warnings.filterwarnings("ignore", "random_state is deprecated", FutureWarning)
-        return _aggregate(runs, randoms, expected, reps, seed)
+        return _aggregate(runs, randoms, expected, reps, seed, pairs)
 
 
 def _aggregate(
-    runs: list[dict[str, Any]], randoms: dict[str, float], expected: dict[str, Any] | None, reps: int, seed: int
+    runs: list[dict[str, Any]],
+    randoms: dict[str, float],
+    expected: dict[str, Any] | None,
+    reps: int,
+    seed: int,
+    pairs: Sequence[tuple[str, str]],
 ) -> Aggregate | None:
     rly, metrics, _ = import_rliable()
     table = _normalised_table(runs, randoms)
@@ -1174,7 +1212,7 @@ def _aggregate(
 
     point, interval = _bootstrap(rly, scores, aggregates, reps, seed)
     improvement = {}
-    for x, y in IMPROVEMENT_PAIRS:
+    for x, y in pairs:
         pair_tasks = [t for t in TASKS if have_common_seeds(t, (x, y))]
         if not pair_tasks:
             continue

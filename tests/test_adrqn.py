@@ -299,6 +299,48 @@ def test_layer_norm_head(tmp_path, dueling):
     assert plain.q_net.q_net[0].weight.shape == (8, 16)
 
 
+def test_layer_norm_is_ddrqns_default_for_vector_observations(tmp_path):
+    # DDRQN on vector observations: on, written into the policy_kwargs the model saves (and so into its file).
+    ddrqn = DDRQN("MlpLstmPolicy", make_flicker_env("CartPole-v1", seed=0), policy_kwargs=SMALL, **FAST)
+    assert ddrqn.policy_kwargs["layer_norm"] is True and ddrqn.policy.layer_norm
+    assert isinstance(ddrqn.q_net.q_net[0], th.nn.LayerNorm)
+    decoupled = ADRQN(
+        "MlpLstmPolicy", make_flicker_env("CartPole-v1", seed=0), policy_kwargs=dict(SMALL, action_input="decoupled")
+    )
+    assert decoupled.policy.layer_norm  # the network's default, whichever class builds it
+    # ADRQN's and DRQN's networks: off, as measured.
+    for cls in (ADRQN, DRQN):
+        model = cls("MlpLstmPolicy", make_flicker_env("CartPole-v1", seed=0), policy_kwargs=SMALL, **FAST)
+        assert model.policy_kwargs["layer_norm"] is False and not model.policy.layer_norm
+    # What the user gives wins; images (CnnLstmPolicy, or an image space) keep the paper's network, without it.
+    assert not DDRQN(
+        "MlpLstmPolicy", make_flicker_env("CartPole-v1", seed=0), policy_kwargs=dict(SMALL, layer_norm=False)
+    ).policy.layer_norm
+    assert ADRQN(
+        "MlpLstmPolicy", make_flicker_env("CartPole-v1", seed=0), policy_kwargs=dict(SMALL, layer_norm=True)
+    ).policy.layer_norm
+    tiny = dict(lstm_hidden_size=16, action_embedding_dim=8)
+    for policy in ("CnnLstmPolicy", "MlpLstmPolicy"):  # by the extractor or by the observation space
+        assert not DDRQN(policy, image_env(), policy_kwargs=tiny, **FAST).policy.layer_norm
+    assert DDRQN("CnnLstmPolicy", image_env(), policy_kwargs=dict(tiny, layer_norm=True), **FAST).policy.layer_norm
+    assert paper_hyperparameters(1_000_000)["policy_kwargs"]["layer_norm"] is False
+    # The saved file keeps it: a reload builds the same network with the same greedy values.
+    ddrqn.save(tmp_path / "new.zip")
+    reloaded = DDRQN.load(tmp_path / "new.zip")
+    assert reloaded.policy.layer_norm
+    for name, tensor in ddrqn.policy.state_dict().items():
+        th.testing.assert_close(reloaded.policy.state_dict()[name], tensor)
+    # A DDRQN file saved before the default (its policy_kwargs without the key) loads without layer normalisation,
+    # as it was trained: the saved policy_kwargs, not the new default, build the loaded policy.
+    old = DDRQN("MlpLstmPolicy", make_flicker_env("CartPole-v1", seed=0), policy_kwargs=dict(SMALL, layer_norm=False))
+    del old.policy_kwargs["layer_norm"]
+    old.save(tmp_path / "old.zip")
+    loaded = DDRQN.load(tmp_path / "old.zip", env=make_flicker_env("CartPole-v1", seed=1))
+    assert "layer_norm" not in loaded.policy_kwargs and not loaded.policy.layer_norm
+    for name, tensor in old.policy.state_dict().items():
+        th.testing.assert_close(loaded.policy.state_dict()[name], tensor)
+
+
 def test_burn_in_training():
     env = make_flicker_env("CartPole-v1", seed=0)
     model = ADRQN("MlpLstmPolicy", env, policy_kwargs=SMALL, sequence_length=6, burn_in=4, **FAST)

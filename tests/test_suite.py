@@ -322,6 +322,8 @@ def test_every_algorithm_builds_with_library_defaults():
         assert type(model) is cls and eval_env.num_envs == 1
         assert model.n_envs == (8 if algo == "rppo" else 1) and settings["hyperparameters"] == {}
         assert isinstance(model.observation_space, gym.spaces.Dict) == (algo in ("adrqn", "ddrqn"))
+        if algo in ("adrqn", "drqn", "ddrqn"):
+            assert model.policy.layer_norm == (algo == "ddrqn")  # DDRQN's default for vector observations
     model, _, _ = suite.build("dqn_stack4", "TMaze-v0", seed=0)
     assert model.observation_space.shape == (12,)
     model, _, _ = suite.build("adrqn", "TMaze-v0", seed=0)
@@ -351,6 +353,10 @@ def test_algo_settings_name_the_class_its_defaults_and_the_entry():
     assert suite.algo_settings("rppo")["class"].endswith("RecurrentPPO") and suite.algo_settings("rppo")["n_envs"] == 8
     assert suite.algo_settings("rppo_zoo")["zoo_entry"]["entry"] == list(suite.ZOO_ENTRY)
     assert suite.algo_settings("adrqn") != suite.algo_settings("adrqn_dq")
+    # What the policy_kwargs resolve to is part of it: DDRQN's layer-norm default (set in ADRQN.__init__) included.
+    assert suite.algo_settings("ddrqn")["vector_policy_defaults"]["layer_norm"] is True
+    assert suite.algo_settings("adrqn")["vector_policy_defaults"]["layer_norm"] is False
+    assert suite.algo_settings("ddrqn")["vector_policy_defaults"]["lstm_hidden_size"] == 64
     json.dumps(suite.run_config("TMaze-v0", "adrqn", 0))  # plain JSON, as done.json holds it
 
 
@@ -391,13 +397,17 @@ def test_suite_pairs_script_on_the_committed_records(capsys, monkeypatch):
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     folder = str(ROOT / "benchmarks" / "results" / "suite-ln-2026-12-15")
-    monkeypatch.setattr("sys.argv", ["suite_pairs.py", "--output", folder, "--reps", "50", "ddrqn_ln:ddrqn@CartPoleNoVel-v1"])
+    pairs = ["ddrqn_ln:ddrqn_noln@CartPoleNoVel-v1", "adrqn:ddrqn_ln@CartPoleNoVel-v1"]  # the second is no report pair
+    assert ("adrqn", "ddrqn_ln") not in suite.IMPROVEMENT_PAIRS
+    monkeypatch.setattr("sys.argv", ["suite_pairs.py", "--output", folder, "--reps", "50", *pairs])
     module.main()
-    row = capsys.readouterr().out.strip().splitlines()[-1]
-    assert row.startswith("| ddrqn_ln > ddrqn | CartPoleNoVel-v1 | 5 | ")
-    point = float(row.split("|")[4].split()[0])
-    assert 0.0 <= point <= 1.0
-    for bad in ("nope:ddrqn", "ddrqn_ln:ddrqn@TMaze-v0"):
+    rows = capsys.readouterr().out.strip().splitlines()[-2:]
+    assert rows[0].startswith("| ddrqn_ln > ddrqn_noln | CartPoleNoVel-v1 | 5 | ")
+    assert rows[1].startswith("| adrqn > ddrqn_ln | CartPoleNoVel-v1 | 5 | ")
+    for row in rows:
+        point = float(row.split("|")[4].split()[0])
+        assert 0.0 <= point <= 1.0
+    for bad in ("nope:ddrqn", "ddrqn_ln:ddrqn_noln@TMaze-v0"):
         monkeypatch.setattr("sys.argv", ["suite_pairs.py", "--output", folder, bad])
         with pytest.raises(SystemExit):
             module.main()

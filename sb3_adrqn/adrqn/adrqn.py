@@ -1,5 +1,6 @@
 """ADRQN: Action-specific Deep Recurrent Q-Network (Zhu, Li, Poupart, Miao 2017), with DRQN and DDRQN."""
 
+import inspect
 import io
 import json
 import os
@@ -33,6 +34,7 @@ from sb3_adrqn.adrqn.policies import (
     MultiInputLstmPolicy,
     RecurrentDQNPolicy,
     RecurrentQNetwork,
+    default_layer_norm,
 )
 from sb3_adrqn.checks import check_fraction, check_integer
 from sb3_adrqn.common import buffer_file
@@ -100,9 +102,19 @@ def paper_hyperparameters(total_timesteps: int) -> dict[str, Any]:
         prioritized=False,
         average_tau=0.0,
         policy_kwargs=dict(
-            optimizer_class=th.optim.Adadelta, optimizer_kwargs=dict(rho=0.95), lstm_hidden_size=512, action_embedding_dim=512
+            optimizer_class=th.optim.Adadelta,
+            optimizer_kwargs=dict(rho=0.95),
+            lstm_hidden_size=512,
+            action_embedding_dim=512,
+            layer_norm=False,
         ),
     )
+
+
+def _default_extractor_class(policy_class: type[BasePolicy]) -> type | None:
+    """The ``features_extractor_class`` that ``policy_class`` uses when none is given (``None`` if it takes none)."""
+    parameter = inspect.signature(policy_class).parameters.get("features_extractor_class")
+    return None if parameter is None or parameter.default is inspect.Parameter.empty else parameter.default
 
 
 #: Attributes whose class default changed after models were saved without them: loading a file that lacks one gives
@@ -123,8 +135,9 @@ class ADRQN(DQN):
     Paper: https://arxiv.org/abs/1704.07978. The defaults serve small vector POMDPs (flickering CartPole-sized tasks on
     a CPU: Adam 1e-3, a 50k buffer, learning after 1k steps, updates in phases of 128 gradient steps on 64 windows
     every 256 steps against a target copied once per phase, ε to 0.02 over 20% of training, greedy actions from a
-    Polyak average of the weights, a 64-unit LSTM and a 16-unit action embedding for vector observations; see
-    docs/adrqn.md, "Parameters"); the paper's own settings are :func:`paper_hyperparameters`.
+    Polyak average of the weights, a 64-unit LSTM and a 16-unit action embedding for vector observations, and for
+    DDRQN layer normalisation before the Q head; see docs/adrqn.md, "Parameters"); the paper's own settings are
+    :func:`paper_hyperparameters`.
 
     :param policy: The policy model to use (``MlpLstmPolicy``, ``CnnLstmPolicy``, ``MultiInputLstmPolicy``)
     :param env: The environment to learn from (if registered in Gym, can be str). Action-using variants need the
@@ -197,7 +210,8 @@ class ADRQN(DQN):
         the reported success rate, mean episode length, and mean reward over
     :param tensorboard_log: The log location for tensorboard (if None, no logging)
     :param policy_kwargs: Additional arguments to be passed to the policy on creation (e.g. ``lstm_hidden_size``,
-        ``action_embedding_dim``, ``action_input``)
+        ``action_embedding_dim``, ``action_input``, ``layer_norm``). Without ``layer_norm`` the model sets it: on for
+        DDRQN's network with vector observations, off otherwise (:func:`~sb3_adrqn.adrqn.policies.default_layer_norm`)
     :param verbose: Verbosity level: 0 for no output, 1 for info messages, 2 for debug messages
     :param seed: Seed for the pseudo random generators
     :param device: Device (cpu, cuda, ...) on which the code should be run. ``"auto"`` uses the GPU if possible.
@@ -332,6 +346,11 @@ class ADRQN(DQN):
             device=device,
             _init_setup_model=False,
         )
+        if getattr(self, "observation_space", None) is not None and "layer_norm" not in self.policy_kwargs:
+            # Resolved here, into the policy_kwargs the model saves, not in the policy: a file saved before DDRQN's
+            # layer-norm default has no such key and loads with the policy's own default (off), as it was trained.
+            extractor = self.policy_kwargs.get("features_extractor_class", _default_extractor_class(self.policy_class))
+            self.policy_kwargs["layer_norm"] = default_layer_norm(self.observation_space, extractor, action_input)
         self.sequence_length = int(sequence_length)
         self.loss = loss
         self.double_q = bool(double_q)
@@ -1035,6 +1054,9 @@ class DDRQN(ADRQN):
     """
     DDRQN (Foerster et al. 2016, single agent with replay, as adapted in the ADRQN paper): the action history and
     the observations go through decoupled recurrent streams, joined before the Q head (``action_input="decoupled"``).
+    With vector observations its library default normalises the joined LSTM outputs before the Q head
+    (``layer_norm=True`` unless ``policy_kwargs`` says otherwise): it measured better there on every task of the POMDP
+    suite (docs/results.md).
     """
 
     default_action_input = "decoupled"

@@ -50,18 +50,41 @@ def has_image_observations(observation_space: spaces.Space) -> bool:
     return any(is_image_space(part, check_channels=False) for part in parts)
 
 
+def uses_image_network(
+    observation_space: spaces.Space, features_extractor_class: type[BaseFeaturesExtractor] | None = None
+) -> bool:
+    """
+    Whether a network for ``observation_space`` gets the image defaults: the observations hold an image or the
+    extractor is convolutional (:class:`PaperCNN`, ``CnnLstmPolicy``).
+    """
+    return has_image_observations(observation_space) or (
+        features_extractor_class is not None and issubclass(features_extractor_class, PaperCNN)
+    )
+
+
 def default_network_sizes(
     observation_space: spaces.Space, features_extractor_class: type[BaseFeaturesExtractor] | None = None
 ) -> dict[str, int]:
     """
-    The ``lstm_hidden_size`` and ``action_embedding_dim`` that ``None`` stands for: :data:`IMAGE_SIZES` when the
-    observations hold an image or the extractor is convolutional (:class:`PaperCNN`, ``CnnLstmPolicy``), else
-    :data:`VECTOR_SIZES`.
+    The ``lstm_hidden_size`` and ``action_embedding_dim`` that ``None`` stands for: :data:`IMAGE_SIZES` for an image
+    network (:func:`uses_image_network`), else :data:`VECTOR_SIZES`.
     """
-    image = has_image_observations(observation_space) or (
-        features_extractor_class is not None and issubclass(features_extractor_class, PaperCNN)
-    )
-    return dict(IMAGE_SIZES if image else VECTOR_SIZES)
+    return dict(IMAGE_SIZES if uses_image_network(observation_space, features_extractor_class) else VECTOR_SIZES)
+
+
+def default_layer_norm(
+    observation_space: spaces.Space,
+    features_extractor_class: type[BaseFeaturesExtractor] | None = None,
+    action_input: ActionInput = "coupled",
+) -> bool:
+    """
+    The ``layer_norm`` that :class:`~sb3_adrqn.ADRQN` gives a policy when ``policy_kwargs`` leaves it out: on for
+    DDRQN's network (``action_input="decoupled"``) with vector observations, where the POMDP suite measured it better
+    on all three tasks (P(with > without) = 0.81 [0.64, 0.96]); off for ADRQN's network (0.52 [0.37, 0.66] over the
+    three tasks) and DRQN's (0.18 [0.00, 0.40] on the CartPole tasks), and for image networks (the paper's network;
+    unmeasured there). docs/results.md, "Layer normalisation as a default?".
+    """
+    return action_input == "decoupled" and not uses_image_network(observation_space, features_extractor_class)
 
 
 class RecurrentQNetwork(BaseModel):
@@ -549,8 +572,9 @@ class RecurrentDQNPolicy(BasePolicy):
     :param dueling: Dueling Q head (value and advantage streams after the LSTM); off by default (the paper's head).
     :param lstm_kwargs: Extra keyword arguments for the ``nn.LSTM`` layers, e.g. ``dict(dropout=0.1)`` between stacked
         layers (as sb3-contrib's ``RecurrentPPO`` takes them).
-    :param layer_norm: Layer normalisation of the LSTM output before the Q head (:class:`RecurrentQNetwork`); off by
-        default.
+    :param layer_norm: Layer normalisation of the LSTM output before the Q head (:class:`RecurrentQNetwork`). Off here
+        (the policy's default, which files saved before DDRQN's default load with); :class:`~sb3_adrqn.DDRQN` turns it
+        on for vector observations when ``policy_kwargs`` leaves it out (:func:`default_layer_norm`).
     :param weight_average: Also keep :attr:`q_net_average`, a weight average of the online network that greedy
         (``deterministic=True``) actions come from; set by ADRQN's ``average_tau`` (which moves it).
     """
