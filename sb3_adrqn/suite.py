@@ -418,6 +418,33 @@ ALGOS: dict[str, Algo] = {
             tasks=("TMaze-v0",),
             kwargs={"sequence_length": 32},
         ),
+        Algo(
+            "adrqn_window32_noavg",
+            "`adrqn_window32` with the greedy policy on the online weights (`average_tau=0`: no weight average)",
+            prev_action=True,
+            model_class="ADRQN",
+            tasks=("TMaze-v0",),
+            kwargs={"sequence_length": 32, "average_tau": 0.0},
+        ),
+        Algo(
+            "adrqn_window32_per",
+            "`adrqn_window32` with prioritised sequence replay (`prioritized=True`: windows drawn by their TD errors, "
+            "R2D2's mixture)",
+            prev_action=True,
+            model_class="ADRQN",
+            tasks=("TMaze-v0",),
+            kwargs={"sequence_length": 32, "prioritized": True},
+        ),
+        Algo(
+            "adrqn_starts32",
+            "`adrqn_window32` with half of each batch from windows that begin at an episode's first step "
+            "(`replay_buffer_kwargs=dict(episode_start_fraction=0.5)`: whole T-maze episodes, cue and junction "
+            "together)",
+            prev_action=True,
+            model_class="ADRQN",
+            tasks=("TMaze-v0",),
+            kwargs={"sequence_length": 32, "replay_buffer_kwargs": {"episode_start_fraction": 0.5}},
+        ),
         DRQN_DEFAULTS,
         DRQN_DEFAULTS.with_layer_norm(),
         Algo(
@@ -467,6 +494,9 @@ IMPROVEMENT_PAIRS = (
     ("adrqn_0.2", "drqn_0.2"),
     ("adrqn_0.2_avg", "adrqn_0.2"),
     ("adrqn_window32", "adrqn"),
+    ("adrqn_window32_noavg", "adrqn_window32"),
+    ("adrqn_window32_per", "adrqn_window32"),
+    ("adrqn_starts32", "adrqn_window32"),
     ("adrqn", "dqn_stack4"),
 )
 

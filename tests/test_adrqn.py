@@ -341,6 +341,37 @@ def test_layer_norm_is_ddrqns_default_for_vector_observations(tmp_path):
         th.testing.assert_close(loaded.policy.state_dict()[name], tensor)
 
 
+def test_episode_start_fraction_reaches_the_buffer_and_a_loaded_buffer_samples_as_the_model_says(tmp_path):
+    env = make_flicker_env("CartPole-v1", seed=0)
+    kwargs = dict(FAST, replay_buffer_kwargs=dict(episode_start_fraction=0.5))
+    model = ADRQN("MlpLstmPolicy", env, policy_kwargs=SMALL, sequence_length=8, seed=0, **kwargs)
+    assert model.replay_buffer.episode_start_fraction == 0.5
+    model.learn(300)
+    assert model._n_updates > 0
+    batch = model.replay_buffer.sample(8)
+    obs = batch.observations["obs"].numpy()
+    starts = {
+        tuple(o)
+        for o in model.replay_buffer.observations["obs"][np.divmod(model.replay_buffer.episode_start_indices(), 1)[0], 0]
+    }
+    assert all(tuple(o) in starts for o in obs[:4, 0])  # the first half of the batch begins episodes
+    model.save(tmp_path / "model.zip")
+    model.save_replay_buffer(tmp_path / "buffer")
+    loaded = ADRQN.load(tmp_path / "model.zip", env=env)
+    assert loaded.replay_buffer_kwargs["episode_start_fraction"] == 0.5
+    loaded.load_replay_buffer(tmp_path / "buffer")
+    assert loaded.replay_buffer.episode_start_fraction == 0.5
+    # The same data into a model configured for uniform windows: it samples uniformly (how windows are drawn is the
+    # model's setting, not the file's).
+    uniform = ADRQN("MlpLstmPolicy", env, policy_kwargs=SMALL, sequence_length=8, **FAST)
+    uniform.load_replay_buffer(tmp_path / "buffer")
+    assert uniform.replay_buffer.episode_start_fraction == 0.0
+    with pytest.raises(ValueError, match="episode_start_fraction"):
+        ADRQN(
+            "MlpLstmPolicy", env, policy_kwargs=SMALL, prioritized=True, replay_buffer_kwargs=dict(episode_start_fraction=0.5)
+        )
+
+
 def test_burn_in_training():
     env = make_flicker_env("CartPole-v1", seed=0)
     model = ADRQN("MlpLstmPolicy", env, policy_kwargs=SMALL, sequence_length=6, burn_in=4, **FAST)

@@ -282,3 +282,54 @@ def test_errors():
     with pytest.raises(ValueError, match="observation"):
         buffer.add(obs + np.inf, obs, np.array([0]), np.array([0.0]), np.array([False]), [{}])
     assert buffer.size() == 0  # rejected data is not stored
+
+
+@pytest.mark.parametrize("n_envs,size,steps", [(1, 400, 300), (3, 600, 150), (2, 60, 500)])  # the last one wraps
+def test_episode_start_fraction_draws_windows_from_episode_starts(n_envs, size, steps):
+    rng = np.random.default_rng(5)
+    np.random.seed(5)
+    kwargs = dict(sequence_length=6, episode_start_fraction=0.5)
+    buffer = RecurrentSequenceReplayBuffer(size, OBS_SPACE, spaces.Discrete(N_ACTIONS), "cpu", n_envs, **kwargs)
+    episode, step = fill(buffer, n_envs, steps, rng, max_len=15)
+    samples = buffer.sample(2000)
+    check_windows(samples, 6, (episode, step))  # still whole windows of one episode
+    first = samples.observations.numpy()[:, 0]
+    assert (first[:1000, 2] == 0).all()  # the first half: every window begins an episode (its step 0)
+    assert (first[1000:, 2] > 0).mean() > 0.5  # the rest uniform, mostly mid-episode
+    # episode_start_indices lists exactly the stored first steps: the slots with step 0, but not the write head's
+    # (the running episodes' next observations) nor, once wrapped, the oldest slot (its predecessor is overwritten).
+    slots = np.arange(buffer.buffer_size)
+    stored = slots != buffer.pos if buffer.full else slots < buffer.pos
+    if buffer.full:
+        stored &= slots != (buffer.pos + 1) % buffer.buffer_size
+    expected = np.flatnonzero(stored[:, None] & (buffer.observations[:, :, 2] == 0))
+    np.testing.assert_array_equal(buffer.episode_start_indices(), expected)
+    # ... and every one of them is drawn: (env, episode) of the drawn starts against those of the stored ones.
+    t, env = np.divmod(expected, n_envs)
+    assert {tuple(o) for o in first[:1000, :2]} == {tuple(o) for o in buffer.observations[t, env, :2]}
+
+
+def test_episode_start_fraction_default_and_errors():
+    rng = np.random.default_rng(0)
+    space = spaces.Discrete(N_ACTIONS)
+    plain = RecurrentSequenceReplayBuffer(200, OBS_SPACE, space, "cpu", 1, sequence_length=4)
+    also = RecurrentSequenceReplayBuffer(200, OBS_SPACE, space, "cpu", 1, sequence_length=4, episode_start_fraction=0.0)
+    for buffer in (plain, also):
+        fill(buffer, 1, 150, np.random.default_rng(1))
+    np.random.seed(3)
+    a = plain.sample(32).observations
+    np.random.seed(3)
+    b = also.sample(32).observations
+    th.testing.assert_close(a, b)  # 0 (the default) draws as before, with the same random numbers
+    for bad in (-0.1, 1.5):
+        with pytest.raises(ValueError, match="episode_start_fraction"):
+            RecurrentSequenceReplayBuffer(200, OBS_SPACE, space, "cpu", 1, episode_start_fraction=bad)
+    from sb3_adrqn.common.buffers import PrioritizedSequenceReplayBuffer
+
+    with pytest.raises(ValueError, match="episode_start_fraction.*uniform replay"):
+        PrioritizedSequenceReplayBuffer(200, OBS_SPACE, space, "cpu", 1, episode_start_fraction=0.5)
+    # One long running episode: no start but the first step; afterwards uniform windows fill the batch.
+    long = RecurrentSequenceReplayBuffer(20, OBS_SPACE, space, "cpu", 1, sequence_length=4, episode_start_fraction=1.0)
+    fill(long, 1, 50, rng, max_len=10_000)
+    assert long.full and long.episode_start_indices().size == 0
+    assert long.sample(8).observations.shape[0] == 8

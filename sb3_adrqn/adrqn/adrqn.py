@@ -156,7 +156,11 @@ class ADRQN(DQN):
         default, half an update per env step)
     :param replay_buffer_class: Replay buffer class (a :class:`RecurrentSequenceReplayBuffer` subclass);
         ``None`` selects ``RecurrentSequenceReplayBuffer``.
-    :param replay_buffer_kwargs: Keyword arguments to pass to the replay buffer on creation.
+    :param replay_buffer_kwargs: Keyword arguments to pass to the replay buffer on creation, e.g.
+        ``dict(episode_start_fraction=0.5)``: half of each batch from windows that begin at an episode's first step
+        (:class:`~sb3_adrqn.common.buffers.RecurrentSequenceReplayBuffer`; with a ``sequence_length`` as long as the
+        episodes, whole episodes, for cues older than any window from a random start). A buffer loaded with
+        ``load_replay_buffer`` samples as the loading model's ``replay_buffer_kwargs`` say.
     :param optimize_memory_usage: Accepted for SB3 compatibility and a no-op: the replay buffer always stores each
         observation once (the memory of SB3's optimized buffer), so the model keeps ``optimize_memory_usage=False``.
     :param sequence_length: Number ``L`` of trained steps per window (10 in the paper); the buffer adds the
@@ -660,6 +664,7 @@ class ADRQN(DQN):
                 )
                 upgrade_saved_attributes(vars(buffer), self.burn_in)
                 self.replay_buffer = buffer
+                self._sample_as_configured()
                 return
             if not head.startswith(b"\x80"):
                 raise ValueError(
@@ -756,6 +761,12 @@ class ADRQN(DQN):
         if problems:
             self.replay_buffer = current
             raise ValueError(f"The replay buffer in {name} does not match this model: " + "; ".join(problems))
+        self._sample_as_configured()
+
+    def _sample_as_configured(self) -> None:
+        """A loaded buffer samples as this model's ``replay_buffer_kwargs`` say (how windows are drawn is not data)."""
+        buffer = cast(RecurrentSequenceReplayBuffer, self.replay_buffer)
+        buffer.episode_start_fraction = float(self.replay_buffer_kwargs.get("episode_start_fraction", 0.0))
 
     # -- learning ------------------------------------------------------------------------------------------------
     def train(self, gradient_steps: int, batch_size: int = 32) -> None:

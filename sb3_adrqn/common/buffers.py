@@ -65,6 +65,11 @@ class RecurrentSequenceReplayBuffer(ReplayBuffer):
         each ``add`` with :meth:`set_acting_states`, and return it for each window's first real step.
     :param burn_in: Number of steps before the first trained step that only warm up the LSTM state (R2D2's burn-in);
         they may reach before the episode start, as front padding.
+    :param episode_start_fraction: Fraction of each batch (rounded to whole windows) whose windows begin at the first
+        step of a stored episode, drawn uniformly among the stored episode starts; the rest are drawn as above. 0 by
+        default (every window uniform). With ``sequence_length`` as long as the episodes, those windows are whole
+        episodes from the state the agent acts from (Hausknecht & Stone's "bootstrapped sequential updates"), the
+        only windows that hold an early cue together with the late step that needs it.
     """
 
     observations: ObsArray  # type: ignore[assignment]  # SB3's ReplayBuffer declares an array; Dict spaces store a dict
@@ -81,6 +86,7 @@ class RecurrentSequenceReplayBuffer(ReplayBuffer):
         sequence_length: int = 10,
         stored_state: bool = False,
         burn_in: int = 0,
+        episode_start_fraction: float = 0.0,
     ) -> None:
         # ReplayBuffer.__init__ would allocate a second copy of the observations (next_observations) and does
         # not support Dict spaces: set up the common fields from BaseBuffer and allocate our own storage.
@@ -105,8 +111,11 @@ class RecurrentSequenceReplayBuffer(ReplayBuffer):
                 f"but buffer_size // n_envs = {buffer_size} // {n_envs} = {buffer_size // n_envs}; "
                 f"use buffer_size >= {(window + 1) * n_envs}"
             )
+        if not 0.0 <= episode_start_fraction <= 1.0:
+            raise ValueError(f"episode_start_fraction must be in [0, 1], got {episode_start_fraction}")
         self.sequence_length = sequence_length
         self.burn_in = burn_in
+        self.episode_start_fraction = float(episode_start_fraction)
         self.optimize_memory_usage = optimize_memory_usage
         self.handle_timeout_termination = handle_timeout_termination
 
@@ -344,7 +353,28 @@ class RecurrentSequenceReplayBuffer(ReplayBuffer):
         else:
             starts = np.random.randint(0, self.pos, size=batch_size)
         env_indices = np.random.randint(0, self.n_envs, size=batch_size)
+        n_first = round(self.episode_start_fraction * batch_size)
+        if n_first > 0:
+            firsts = self.episode_start_indices()
+            if firsts.size > 0:  # none stored yet (one long running episode): every window stays uniform
+                picked = firsts[np.random.randint(0, firsts.size, size=n_first)]
+                starts[:n_first], env_indices[:n_first] = np.divmod(picked, self.n_envs)
         return self._get_windows(starts, env_indices, env)
+
+    def episode_start_indices(self) -> np.ndarray:
+        """
+        Flat indices ``t * n_envs + env`` of the stored steps that are the first step of an episode: the step after
+        an episode end, and the very first step written. Once the buffer has wrapped, the oldest stored step is left
+        out (the step before it, which would say whether an episode began there, is overwritten).
+        """
+        began = np.roll(self.dones, 1, axis=0) > 0  # began[t]: step t - 1 ended an episode
+        stored = np.ones(self.buffer_size, dtype=bool)
+        if self.full:
+            stored[[self.pos, (self.pos + 1) % self.buffer_size]] = False  # the write head and the oldest step
+        else:
+            stored[self.pos :] = False
+            began[0] = True  # the first step written
+        return np.flatnonzero(began & stored[:, None])
 
     def update_priorities(self, indices: np.ndarray | None, priorities: np.ndarray | None) -> None:
         """
@@ -455,6 +485,7 @@ def upgrade_saved_attributes(attributes: dict[str, Any], burn_in: int) -> None:
             attributes["sequence_length"] = int(attributes["sequence_length"]) - int(attributes.get("burn_in", burn_in))
         attributes["stored_state"] = bool(attributes.pop("store_lstm_states", False))
     attributes.setdefault("burn_in", burn_in)
+    attributes.setdefault("episode_start_fraction", 0.0)  # buffers saved before it existed sampled uniformly
 
 
 def _get(obs: Any, key: str | None) -> Any:
@@ -480,6 +511,11 @@ class PrioritizedSequenceReplayBuffer(RecurrentSequenceReplayBuffer):
 
     def __init__(self, *args: Any, alpha: float = 0.6, eps: float = 1e-6, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
+        if self.episode_start_fraction > 0:
+            raise ValueError(
+                f"episode_start_fraction={self.episode_start_fraction} is for uniform replay: prioritised replay draws "
+                "every window by its priority"
+            )
         if not alpha >= 0:
             raise ValueError(f"alpha (the priority exponent) must be >= 0, got {alpha}")
         if not eps > 0:
