@@ -412,3 +412,18 @@ def test_suite_pairs_script_on_the_committed_records(capsys, monkeypatch):
         with pytest.raises(SystemExit):
             module.main()
         assert bad.split("@")[0] in capsys.readouterr().err
+
+
+def test_tmaze_gaps_script_probes_the_greedy_values(capsys, monkeypatch):
+    # benchmarks/tmaze_gaps.py: the greedy Q gaps along the optimal T-maze path during a suite entry's training.
+    spec = importlib.util.spec_from_file_location("tmaze_gaps", ROOT / "benchmarks" / "tmaze_gaps.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    args = ["tmaze_gaps.py", "--algo", "adrqn_starts32", "--timesteps", "512", "--every", "256"]
+    monkeypatch.setattr("sys.argv", args)
+    module.main()
+    rows = [line for line in capsys.readouterr().out.splitlines() if line.startswith("| 256 ") or line.startswith("| 512 ")]
+    assert [row.split("|")[2].strip() for row in rows] == ["up", "down", "up", "down"]
+    for row in rows:
+        cells = [c.strip() for c in row.split("|")[1:-1]]
+        assert all(np.isfinite(float(c)) for c in cells[2:5]) and cells[5] in ("ok", "wait", "wrong")
