@@ -445,6 +445,16 @@ ALGOS: dict[str, Algo] = {
             tasks=("TMaze-v0",),
             kwargs={"sequence_length": 32, "replay_buffer_kwargs": {"episode_start_fraction": 0.5}},
         ),
+        Algo(
+            "adrqn_episodes",
+            "sb3_adrqn `ADRQN`, library defaults but whole-episode windows: `sequence_length=84` (the T-maze's time "
+            "limit) with half of each batch from episode starts (`replay_buffer_kwargs=dict(episode_start_fraction="
+            "0.5)`), so that a window holds the cue and the junction however long the agent takes to get there",
+            prev_action=True,
+            model_class="ADRQN",
+            tasks=("TMaze-v0",),
+            kwargs={"sequence_length": 84, "replay_buffer_kwargs": {"episode_start_fraction": 0.5}},
+        ),
         DRQN_DEFAULTS,
         DRQN_DEFAULTS.with_layer_norm(),
         Algo(
@@ -497,6 +507,8 @@ IMPROVEMENT_PAIRS = (
     ("adrqn_window32_noavg", "adrqn_window32"),
     ("adrqn_window32_per", "adrqn_window32"),
     ("adrqn_starts32", "adrqn_window32"),
+    ("adrqn_episodes", "adrqn_window32"),
+    ("adrqn_episodes", "adrqn"),
     ("adrqn", "dqn_stack4"),
 )
 
