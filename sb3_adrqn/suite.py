@@ -455,6 +455,15 @@ ALGOS: dict[str, Algo] = {
             tasks=("TMaze-v0",),
             kwargs={"sequence_length": 84, "replay_buffer_kwargs": {"episode_start_fraction": 0.5}},
         ),
+        Algo(
+            "adrqn_episodes_dq",
+            "`adrqn_episodes` with double Q-learning (`double_q=True`): against the overestimated value of waiting, "
+            "a self-loop that bootstraps from its own max",
+            prev_action=True,
+            model_class="ADRQN",
+            tasks=("TMaze-v0",),
+            kwargs={"sequence_length": 84, "double_q": True, "replay_buffer_kwargs": {"episode_start_fraction": 0.5}},
+        ),
         DRQN_DEFAULTS,
         DRQN_DEFAULTS.with_layer_norm(),
         Algo(
@@ -509,6 +518,7 @@ IMPROVEMENT_PAIRS = (
     ("adrqn_starts32", "adrqn_window32"),
     ("adrqn_episodes", "adrqn_window32"),
     ("adrqn_episodes", "adrqn"),
+    ("adrqn_episodes_dq", "adrqn_episodes"),
     ("adrqn", "dqn_stack4"),
 )
 
