@@ -464,6 +464,21 @@ ALGOS: dict[str, Algo] = {
             tasks=("TMaze-v0",),
             kwargs={"sequence_length": 84, "double_q": True, "replay_buffer_kwargs": {"episode_start_fraction": 0.5}},
         ),
+        Algo(
+            "adrqn_episodes_explore",
+            "`adrqn_episodes` exploring longer and more: ε from 1 to 0.1 over half the budget (`exploration_fraction="
+            "0.5, exploration_final_eps=0.1`; the defaults: to 0.02 over a fifth), so the junction and both arms keep "
+            "being tried while the memory forms",
+            prev_action=True,
+            model_class="ADRQN",
+            tasks=("TMaze-v0",),
+            kwargs={
+                "sequence_length": 84,
+                "exploration_fraction": 0.5,
+                "exploration_final_eps": 0.1,
+                "replay_buffer_kwargs": {"episode_start_fraction": 0.5},
+            },
+        ),
         DRQN_DEFAULTS,
         DRQN_DEFAULTS.with_layer_norm(),
         Algo(
@@ -519,6 +534,7 @@ IMPROVEMENT_PAIRS = (
     ("adrqn_episodes", "adrqn_window32"),
     ("adrqn_episodes", "adrqn"),
     ("adrqn_episodes_dq", "adrqn_episodes"),
+    ("adrqn_episodes_explore", "adrqn_episodes"),
     ("adrqn", "dqn_stack4"),
 )
 
