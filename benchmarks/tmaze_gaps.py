@@ -19,20 +19,40 @@ while the value rescaling ``h`` compresses values near 1 by about 3× (``h(1) - 
 shows how close the learnt gaps stay to 0.
 
     python benchmarks/tmaze_gaps.py --algo adrqn_window32 --seed 2 --timesteps 50000 --every 2500
+
+``--forced-corridor`` trains and probes on the same maze with the walk taken out (:class:`ForcedCorridor`: every
+action in the corridor moves forward, so only the choice at the junction is the agent's): the memory part of the
+task alone, 20 blank steps between the cue and the decision.
 """
 
 import argparse
 import time
 
+import gymnasium as gym
 import numpy as np
 import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.env_util import make_vec_env
 
 from sb3_adrqn import suite
 from sb3_adrqn.envs import TMaze
 from sb3_adrqn.wrappers import PrevActionWrapper
 
 FORWARD, UP, DOWN = TMaze.FORWARD, TMaze.UP, TMaze.DOWN
+
+
+class ForcedCorridor(gym.Wrapper):
+    """The T-maze without the walk: any action in the corridor moves forward; at the junction the agent's own."""
+
+    def step(self, action):
+        maze = self.env.unwrapped
+        if maze.position < maze.corridor_length:
+            action = FORWARD
+        return self.env.step(action)
+
+
+def make_maze(forced: bool) -> gym.Env:
+    return PrevActionWrapper(ForcedCorridor(TMaze()) if forced else TMaze())
 
 
 def _greedy_q(model, net, obs, state, start):
@@ -42,11 +62,11 @@ def _greedy_q(model, net, obs, state, start):
     return model._unrescale(q).squeeze(0).numpy(), state
 
 
-def probe(model, cue: int) -> dict:
+def probe(model, cue: int, forced: bool = False) -> dict:
     """The gaps along the optimal path from ``cue`` and the greedy episode's outcome."""
     model.policy.sync_average()
     net = model.policy.q_net_average if model.policy.q_net_average is not None else model.policy.q_net
-    env = PrevActionWrapper(TMaze())
+    env = make_maze(forced)
     seed = 0
     while True:  # a seed whose episode shows this cue
         obs, _ = env.reset(seed=seed)
@@ -78,13 +98,13 @@ def probe(model, cue: int) -> dict:
 
 
 class Probe(BaseCallback):
-    def __init__(self, every: int) -> None:
+    def __init__(self, every: int, forced: bool = False) -> None:
         super().__init__()
-        self.every, self.rows = every, []
+        self.every, self.forced, self.rows = every, forced, []
 
     def _on_step(self) -> bool:
         if self.num_timesteps % self.every == 0:
-            self.rows.append((self.num_timesteps, [probe(self.model, cue) for cue in (0, 1)]))
+            self.rows.append((self.num_timesteps, [probe(self.model, cue, self.forced) for cue in (0, 1)]))
             self.model.policy.set_training_mode(False)
         return True
 
@@ -95,13 +115,17 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--timesteps", type=int, default=50_000)
     parser.add_argument("--every", type=int, default=2_500)
+    parser.add_argument("--forced-corridor", action="store_true", help="train and probe without the walk")
     args = parser.parse_args()
     th.set_num_threads(1)
     model, _, _ = suite.build(args.algo, "TMaze-v0", args.seed)
-    callback = Probe(args.every)
+    if args.forced_corridor:
+        model.set_env(make_vec_env(lambda: make_maze(True), seed=args.seed))
+    callback = Probe(args.every, args.forced_corridor)
     start = time.perf_counter()
     model.learn(args.timesteps, callback=callback)
-    print(f"# {args.algo}, seed {args.seed}, {model.num_timesteps} steps in {time.perf_counter() - start:.0f} s")
+    maze = "forced corridor" if args.forced_corridor else "TMaze-v0"
+    print(f"# {args.algo} on {maze}, seed {args.seed}, {model.num_timesteps} steps in {time.perf_counter() - start:.0f} s")
     print("| steps | cue | corridor gap (min) | junction gap | Q(cued arm) | greedy episode |")
     print("|---|---|---|---|---|---|")
     for steps, probes in callback.rows:
