@@ -22,7 +22,9 @@ shows how close the learnt gaps stay to 0.
 
 ``--forced-corridor`` trains and probes on the same maze with the walk taken out (:class:`ForcedCorridor`: every
 action in the corridor moves forward, so only the choice at the junction is the agent's): the memory part of the
-task alone, 20 blank steps between the cue and the decision.
+task alone, 20 blank steps between the cue and the decision. ``--forget-bias 1`` sets the LSTMs' forget-gate biases
+to 1 before training (Gers et al. 2000; Jozefowicz et al. 2015; PyTorch's own initialisation leaves them near 0, a
+memory that halves per step until learnt otherwise).
 """
 
 import argparse
@@ -116,9 +118,18 @@ def main() -> None:
     parser.add_argument("--timesteps", type=int, default=50_000)
     parser.add_argument("--every", type=int, default=2_500)
     parser.add_argument("--forced-corridor", action="store_true", help="train and probe without the walk")
+    parser.add_argument("--forget-bias", type=float, default=None, help="set the LSTMs' forget-gate biases (b_ih + b_hh) to this before training")
     args = parser.parse_args()
     th.set_num_threads(1)
     model, _, _ = suite.build(args.algo, "TMaze-v0", args.seed)
+    if args.forget_bias is not None:
+        with th.no_grad():
+            for net in (model.q_net, model.q_net_target):
+                for lstm in net._lstms():
+                    hidden = lstm.hidden_size
+                    for name, param in lstm.named_parameters():
+                        if name.startswith("bias_"):  # gates i, f, g, o: the forget gate is the second quarter
+                            param[hidden : 2 * hidden] = args.forget_bias if name.startswith("bias_ih") else 0.0
     if args.forced_corridor:
         model.set_env(make_vec_env(lambda: make_maze(True), seed=args.seed))
     callback = Probe(args.every, args.forced_corridor)
