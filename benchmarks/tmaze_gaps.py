@@ -118,7 +118,12 @@ def main() -> None:
     parser.add_argument("--timesteps", type=int, default=50_000)
     parser.add_argument("--every", type=int, default=2_500)
     parser.add_argument("--forced-corridor", action="store_true", help="train and probe without the walk")
-    parser.add_argument("--forget-bias", type=float, default=None, help="set the LSTMs' forget-gate biases (b_ih + b_hh) to this before training")
+    parser.add_argument(
+        "--forget-bias",
+        type=float,
+        default=None,
+        help="set the LSTMs' forget-gate biases (b_ih + b_hh) to this before training",
+    )
     args = parser.parse_args()
     th.set_num_threads(1)
     model, _, _ = suite.build(args.algo, "TMaze-v0", args.seed)
