@@ -1353,14 +1353,18 @@ def task_table(task: str, runs: list[dict[str, Any]], randoms: dict[str, float])
 
 def algo_color(algo: str) -> tuple[float, float, float, float]:
     """
-    The colour of ``algo`` in every figure: its place in :data:`ALGOS` picks one of matplotlib's ``tab20`` colours,
-    the ten strong ones first and then their light shades, so that up to 20 algorithms never share a colour
-    (``tab10`` has ten: the later algorithms used to share its last one).
+    The colour of ``algo`` in every figure: its place in :data:`ALGOS` picks one of matplotlib's ``tab20`` colours
+    (the ten strong ones first, then their light shades), then of ``tab20b`` and ``tab20c``, so that up to 60
+    algorithms never share a colour (``tab10`` has ten: the later algorithms used to share its last one).
     """
     import matplotlib.pyplot as plt
 
-    index = list(ALGOS).index(algo) % 20
-    red, green, blue, alpha = plt.cm.tab20(2 * index if index < 10 else 2 * (index - 10) + 1)
+    index = list(ALGOS).index(algo) % 60
+    if index < 20:
+        colour = plt.cm.tab20(2 * index if index < 10 else 2 * (index - 10) + 1)
+    else:
+        colour = (plt.cm.tab20b if index < 40 else plt.cm.tab20c)(index % 20)
+    red, green, blue, alpha = colour
     return red, green, blue, alpha
 
 

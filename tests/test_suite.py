@@ -362,7 +362,7 @@ def test_algo_settings_name_the_class_its_defaults_and_the_entry():
 
 def test_every_algorithm_has_a_colour_of_its_own():
     colours = [suite.algo_color(algo) for algo in suite.ALGOS]
-    assert len(suite.ALGOS) > 10  # more than tab10 has: they once shared its last colour
+    assert len(suite.ALGOS) > 20  # more than tab10 and tab20 have: they once shared their last colours
     assert len(set(colours)) == len(colours)
     assert suite.algo_color("adrqn") == suite.algo_color("adrqn")  # the same in every figure
 
