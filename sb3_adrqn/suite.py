@@ -1008,7 +1008,9 @@ def run_suite(
     log: Callable[[str], None] | None = print,
 ) -> JobsReport:
     """
-    Run the study (finished runs are skipped) and record the invocation in ``<output>/suite.json``.
+    Run the study (finished runs are skipped) and record the invocation in ``<output>/suite.json``: when it starts
+    (``finished_at`` ``None``, so that an interrupted invocation still names the command of the runs it finished) and
+    again, completed with what ran, when it ends.
 
     :param output: Root of the run folders.
     :param tasks: Keys of :data:`TASKS` (default: all).
@@ -1040,15 +1042,20 @@ def run_suite(
         "address": address,
         "device": device,
         "started_at": time.strftime("%Y-%m-%dT%H:%M:%S"),
+        "finished_at": None,
+        "id": f"{os.getpid()}-{time.time_ns()}",
         "machine": machine(),
         "versions": versions(),
     }
+    write_json_atomic(output / "suite.json", {"invocations": [*read_manifest(output), manifest]})
     jobs = suite_jobs(output, tasks, algos, seeds, budget_scale, eval_episodes, device, save_models)
     report = run_jobs(jobs, workers=workers, address=address, raise_errors=False, log=log)
     manifest.update(
         finished_at=time.strftime("%Y-%m-%dT%H:%M:%S"), ran=len(report.ran), skipped=len(report.skipped), failed=report.failed
     )
-    write_json_atomic(output / "suite.json", {"invocations": [*read_manifest(output), manifest]})
+    # Read again: another invocation on the same output may have been recorded meanwhile.
+    others = [inv for inv in read_manifest(output) if inv.get("id") != manifest["id"]]
+    write_json_atomic(output / "suite.json", {"invocations": [*others, manifest]})
     return report
 
 

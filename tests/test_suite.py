@@ -202,6 +202,26 @@ def test_runner_writes_skips_finished_and_redoes_half_written_runs(tmp_path, loc
         assert (docs / "figures" / name).stat().st_size > 1000
 
 
+def test_an_interrupted_suite_still_records_its_command(tmp_path, monkeypatch):
+    # The invocation is written when it starts: a suite stopped part-way (killed, Ctrl-C) leaves its finished runs
+    # with the command that made them; a completed one replaces its own entry, keeping the others.
+    out = tmp_path / "runs"
+    monkeypatch.setattr(suite, "run_jobs", lambda *args, **kwargs: suite.JobsReport([], [], [], []))
+    suite.run_suite(out, command="first", **TINY)
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(suite, "run_jobs", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        suite.run_suite(out, command="stopped", **TINY)
+    invocations = suite.read_manifest(out)
+    assert [inv["command"] for inv in invocations] == ["first", "stopped"]
+    assert invocations[0]["finished_at"] is not None and invocations[0]["ran"] == 0
+    assert invocations[1]["finished_at"] is None and "ran" not in invocations[1]
+    assert suite.current_settings(invocations)["commands"] == ["first", "stopped"]
+
+
 def test_run_jobs_skips_jobs_whose_done_file_matches_and_reports_failures(tmp_path, local_ray):
     target, done = tmp_path / "out.json", tmp_path / "done.json"
     jobs = [
