@@ -342,17 +342,20 @@ class Algo:
     def runs_on(self, task: str) -> bool:
         return self.tasks is None or task in self.tasks
 
+    def variant(self, name: str, description: str, **kwargs: Any) -> Algo:
+        """The same contender named ``name``, with ``kwargs`` on top of its own keyword arguments."""
+        return replace(self, name=name, description=description, kwargs={**self.kwargs, **kwargs})
+
     def with_layer_norm(self, on: bool = True) -> Algo:
         """
         The same contender with layer normalisation of the LSTM output before the Q head given explicitly: on
         (``<name>_ln``) or off (``<name>_noln``).
         """
         words = f"plus {LAYER_NORM_TEXT}" if on else f"without {LAYER_NORM_TEXT}"
-        return replace(
-            self,
-            name=f"{self.name}_{'ln' if on else 'noln'}",
-            description=self.description.replace("library defaults", f"library defaults {words}", 1),
-            kwargs={**self.kwargs, "policy_kwargs": {**self.kwargs.get("policy_kwargs", {}), "layer_norm": on}},
+        return self.variant(
+            f"{self.name}_{'ln' if on else 'noln'}",
+            self.description.replace("library defaults", f"library defaults {words}", 1),
+            policy_kwargs={**self.kwargs.get("policy_kwargs", {}), "layer_norm": on},
         )
 
 
@@ -378,6 +381,23 @@ DDRQN_DEFAULTS = Algo(
     "action through `PrevActionWrapper`",
     prev_action=True,
     model_class="DDRQN",
+)
+
+#: The long-memory ablations of ADRQN on the T-maze: training windows of 32 steps (longer than its 20-step corridor)
+#: and whole-episode windows; the entries below vary one of them.
+ADRQN_WINDOW32 = replace(ADRQN_DEFAULTS, tasks=("TMaze-v0",)).variant(
+    "adrqn_window32",
+    "sb3_adrqn `ADRQN`, library defaults but training windows of 32 steps (`sequence_length=32`), longer "
+    "than the T-maze's 20-step corridor",
+    sequence_length=32,
+)
+ADRQN_EPISODES = replace(ADRQN_DEFAULTS, tasks=("TMaze-v0",)).variant(
+    "adrqn_episodes",
+    "sb3_adrqn `ADRQN`, library defaults but whole-episode windows: `sequence_length=84` (the T-maze's time "
+    "limit) with half of each batch from episode starts (`replay_buffer_kwargs=dict(episode_start_fraction="
+    "0.5)`), so that a window holds the cue and the junction however long the agent takes to get there",
+    sequence_length=84,
+    replay_buffer_kwargs={"episode_start_fraction": 0.5},
 )
 
 ALGOS: dict[str, Algo] = {
@@ -409,75 +429,39 @@ ALGOS: dict[str, Algo] = {
             kwargs={"double_q": True},
         ),
         ADRQN_DEFAULTS.with_layer_norm(),
-        Algo(
-            "adrqn_window32",
-            "sb3_adrqn `ADRQN`, library defaults but training windows of 32 steps (`sequence_length=32`), longer "
-            "than the T-maze's 20-step corridor",
-            prev_action=True,
-            model_class="ADRQN",
-            tasks=("TMaze-v0",),
-            kwargs={"sequence_length": 32},
-        ),
-        Algo(
+        ADRQN_WINDOW32,
+        ADRQN_WINDOW32.variant(
             "adrqn_window32_noavg",
             "`adrqn_window32` with the greedy policy on the online weights (`average_tau=0`: no weight average)",
-            prev_action=True,
-            model_class="ADRQN",
-            tasks=("TMaze-v0",),
-            kwargs={"sequence_length": 32, "average_tau": 0.0},
+            average_tau=0.0,
         ),
-        Algo(
+        ADRQN_WINDOW32.variant(
             "adrqn_window32_per",
             "`adrqn_window32` with prioritised sequence replay (`prioritized=True`: windows drawn by their TD errors, "
             "R2D2's mixture)",
-            prev_action=True,
-            model_class="ADRQN",
-            tasks=("TMaze-v0",),
-            kwargs={"sequence_length": 32, "prioritized": True},
+            prioritized=True,
         ),
-        Algo(
+        ADRQN_WINDOW32.variant(
             "adrqn_starts32",
             "`adrqn_window32` with half of each batch from windows that begin at an episode's first step "
             "(`replay_buffer_kwargs=dict(episode_start_fraction=0.5)`: whole T-maze episodes, cue and junction "
             "together)",
-            prev_action=True,
-            model_class="ADRQN",
-            tasks=("TMaze-v0",),
-            kwargs={"sequence_length": 32, "replay_buffer_kwargs": {"episode_start_fraction": 0.5}},
+            replay_buffer_kwargs={"episode_start_fraction": 0.5},
         ),
-        Algo(
-            "adrqn_episodes",
-            "sb3_adrqn `ADRQN`, library defaults but whole-episode windows: `sequence_length=84` (the T-maze's time "
-            "limit) with half of each batch from episode starts (`replay_buffer_kwargs=dict(episode_start_fraction="
-            "0.5)`), so that a window holds the cue and the junction however long the agent takes to get there",
-            prev_action=True,
-            model_class="ADRQN",
-            tasks=("TMaze-v0",),
-            kwargs={"sequence_length": 84, "replay_buffer_kwargs": {"episode_start_fraction": 0.5}},
-        ),
-        Algo(
+        ADRQN_EPISODES,
+        ADRQN_EPISODES.variant(
             "adrqn_episodes_dq",
             "`adrqn_episodes` with double Q-learning (`double_q=True`): against the overestimated value of waiting, "
             "a self-loop that bootstraps from its own max",
-            prev_action=True,
-            model_class="ADRQN",
-            tasks=("TMaze-v0",),
-            kwargs={"sequence_length": 84, "double_q": True, "replay_buffer_kwargs": {"episode_start_fraction": 0.5}},
+            double_q=True,
         ),
-        Algo(
+        ADRQN_EPISODES.variant(
             "adrqn_episodes_explore",
             "`adrqn_episodes` exploring longer and more: ε from 1 to 0.1 over half the budget (`exploration_fraction="
             "0.5, exploration_final_eps=0.1`; the defaults: to 0.02 over a fifth), so the junction and both arms keep "
             "being tried while the memory forms",
-            prev_action=True,
-            model_class="ADRQN",
-            tasks=("TMaze-v0",),
-            kwargs={
-                "sequence_length": 84,
-                "exploration_fraction": 0.5,
-                "exploration_final_eps": 0.1,
-                "replay_buffer_kwargs": {"episode_start_fraction": 0.5},
-            },
+            exploration_fraction=0.5,
+            exploration_final_eps=0.1,
         ),
         DRQN_DEFAULTS,
         DRQN_DEFAULTS.with_layer_norm(),
