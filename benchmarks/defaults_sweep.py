@@ -117,6 +117,15 @@ CONFIGS.update(
         "0.3-ln": {**CONFIGS["defaults-0.3"], "policy_kwargs": {"layer_norm": True}},
         "0.3-dq-ln": {**CONFIGS["defaults-0.3"], "double_q": True, "policy_kwargs": {"layer_norm": True}},
         "0.3-t1024": {**CONFIGS["defaults-0.3"], "target_update_interval": 1024},
+        # The best evaluations are high and the final ones a lottery: what is missing is holding a good policy. A
+        # larger share of recent data (a 10k buffer instead of one that keeps every step of a 50k run), more varied
+        # data (ε to 0.05), fewer and larger batches for the same windows per phase, lr 5e-4, and R2D2's stored state
+        # with a 10-step burn-in (the acting state, which has the cart's drift, starts each window).
+        "0.3-buf10k": {**CONFIGS["defaults-0.3"], "buffer_size": 10_000},
+        "0.3-eps05": {**CONFIGS["defaults-0.3"], "exploration_final_eps": 0.05},
+        "0.3-gs64-b128": {**CONFIGS["defaults-0.3"], "gradient_steps": 64, "batch_size": 128},
+        "0.3-lr5e-4": {**CONFIGS["defaults-0.3"], "learning_rate": 5e-4},
+        "0.3-ss-bi10": {**CONFIGS["defaults-0.3"], "stored_state": True, "burn_in": 10},
         "dqn-zoo": {"_algo": "dqn", "_zoo_entry": list(ZOO_DQN_ENTRY)},
         "dqn-zoo-64": {"_algo": "dqn", "_zoo_entry": list(ZOO_DQN_ENTRY), "policy_kwargs": {"net_arch": [64]}},
         # A hand-made memory for flickering CartPole: a blank frame is replaced by the last frame seen (a memoryless
