@@ -1,8 +1,9 @@
 """Probabilities of improvement between any two algorithms of a suite records folder, on a chosen set of tasks.
 
 The suite's report gives P(X > Y) for its fixed ``IMPROVEMENT_PAIRS`` over the tasks both ran, and its aggregate
-needs every algorithm on a task; this script asks for any pair on any tasks of the folder (rliable, stratified
-bootstrap, 95% intervals) and prints one markdown row per pair:
+needs every algorithm on a task; this script asks for any pair on any tasks of the folder, the entries that run on
+one task only (the T-maze ones) included (``suite.probability_of_improvement``: rliable, stratified bootstrap, 95%
+intervals) and prints one markdown row per pair:
 
     python benchmarks/suite_pairs.py --output benchmarks/results/suite-ln-2026-12-15 \
         adrqn_ln:adrqn adrqn_ln:adrqn@CartPoleNoVel-v1,FlickerCartPole-v1
@@ -35,8 +36,7 @@ def main() -> None:
         if unknown:
             parser.error(f"{pair!r}: no runs of {', '.join(unknown)} under {args.output} (it has {', '.join(tasks)})")
         mine = [r for r in runs if r["algo"] in (x, y) and r["task"] in wanted]
-        agg = suite.aggregate(mine, randoms, reps=args.reps, pairs=[(x, y)])
-        p = agg.improvement.get(f"{x}>{y}") if agg is not None else None
+        p = suite.probability_of_improvement(mine, randoms, [(x, y)], reps=args.reps).get(f"{x}>{y}")
         if p is None:
             print(f"| {x} > {y} | {', '.join(wanted)} | 0 | no task with runs of both |")
             continue

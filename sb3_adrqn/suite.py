@@ -1225,6 +1225,51 @@ def aggregate(
         return _aggregate(runs, randoms, expected, reps, seed, pairs)
 
 
+def probability_of_improvement(
+    runs: list[dict[str, Any]],
+    randoms: dict[str, float],
+    pairs: Sequence[tuple[str, str]],
+    reps: int = 2000,
+    seed: int = 0,
+) -> dict[str, dict[str, Any]]:
+    """
+    P(X > Y) of the normalised final scores for each pair, over the tasks where both have runs (the seeds they share),
+    whatever else the runs hold: unlike :func:`aggregate`, a pair of algorithms that run on one task only (the
+    T-maze entries) gets its probability too.
+
+    :param runs: Results of :func:`load_runs`.
+    :param randoms: Normalisation 0 per task.
+    :param pairs: The ``(X, Y)`` pairs.
+    :param reps: Bootstrap replications.
+    :param seed: Seed of the bootstrap.
+    :return: ``"X>Y"`` → ``point``, 95% ``interval``, ``tasks``, ``runs`` per task; a pair with no task in common is left
+        out.
+    """
+    with warnings.catch_warnings():  # rliable hands arch a RandomState, which arch >= 7 deprecates
+        warnings.filterwarnings("ignore", "random_state is deprecated", FutureWarning)
+        return _improvement(_normalised_table(runs, randoms), pairs, reps, seed)
+
+
+def _improvement(
+    table: dict[tuple[str, str], dict[int, float]], pairs: Sequence[tuple[str, str]], reps: int, seed: int
+) -> dict[str, dict[str, Any]]:
+    rly, metrics, _ = import_rliable()
+    improvement = {}
+    for x, y in pairs:
+        pair_tasks = [t for t in TASKS if set(table.get((t, x), {})) & set(table.get((t, y), {}))]
+        if not pair_tasks:
+            continue
+        pair_scores, pair_seeds, _ = _score_matrices(table, [x, y], pair_tasks)
+        p, ci = _bootstrap(rly, {f"{x}>{y}": (pair_scores[x], pair_scores[y])}, metrics.probability_of_improvement, reps, seed)
+        improvement[f"{x}>{y}"] = {
+            "point": float(np.asarray(p[f"{x}>{y}"]).reshape(-1)[0]),
+            "interval": np.asarray(ci[f"{x}>{y}"]).reshape(-1).tolist(),
+            "tasks": pair_tasks,
+            "runs": len(next(iter(pair_seeds.values()))),
+        }
+    return improvement
+
+
 def _aggregate(
     runs: list[dict[str, Any]],
     randoms: dict[str, float],
@@ -1270,19 +1315,7 @@ def _aggregate(
         )
 
     point, interval = _bootstrap(rly, scores, aggregates, reps, seed)
-    improvement = {}
-    for x, y in pairs:
-        pair_tasks = [t for t in TASKS if have_common_seeds(t, (x, y))]
-        if not pair_tasks:
-            continue
-        pair_scores, pair_seeds, _ = _score_matrices(table, [x, y], pair_tasks)
-        p, ci = _bootstrap(rly, {f"{x}>{y}": (pair_scores[x], pair_scores[y])}, metrics.probability_of_improvement, reps, seed)
-        improvement[f"{x}>{y}"] = {
-            "point": float(np.asarray(p[f"{x}>{y}"]).reshape(-1)[0]),
-            "interval": np.asarray(ci[f"{x}>{y}"]).reshape(-1).tolist(),
-            "tasks": pair_tasks,
-            "runs": len(next(iter(pair_seeds.values()))),
-        }
+    improvement = _improvement(table, pairs, reps, seed)
     all_scores = np.concatenate([s.reshape(-1) for s in scores.values()])
     low, high = min(0.0, float(np.clip(all_scores.min(), -1.0, 0.0))), max(1.0, float(np.clip(all_scores.max(), 1.0, 2.0)))
     tau = np.linspace(low, high, 81)

@@ -310,6 +310,23 @@ def test_aggregate_intervals_are_reproducible_and_each_algorithms_own():
     assert first.improvement["adrqn>drqn"]["interval"][0] < first.improvement["adrqn>drqn"]["interval"][1]
 
 
+def test_probability_of_improvement_covers_entries_of_one_task():
+    # The T-maze entries run on TMaze-v0 only: aggregate() compares none of them (it needs every task), but their
+    # probability of improvement is still defined on the task they share.
+    runs = _synthetic_runs(
+        {"adrqn_window32": {"TMaze-v0": [0.2, 0.4, 0.6]}, "adrqn_episodes": {"TMaze-v0": [0.4, 0.4, 0.4, 0.9]}}
+    )
+    randoms = {"TMaze-v0": 0.0}
+    assert all(suite.ALGOS[a].tasks == ("TMaze-v0",) for a in ("adrqn_window32", "adrqn_episodes"))
+    assert suite.aggregate(runs, randoms, reps=50, pairs=[("adrqn_episodes", "adrqn_window32")]) is None
+    found = suite.probability_of_improvement(runs, randoms, [("adrqn_episodes", "adrqn_window32"), ("adrqn", "drqn")], 50)
+    assert set(found) == {"adrqn_episodes>adrqn_window32"}  # a pair with no task in common is left out
+    p = found["adrqn_episodes>adrqn_window32"]
+    # Seeds 0-2 in common: 0.4 against 0.2 / 0.4 / 0.6 wins, ties (half) and loses: (1 + 0.5 + 0) / 3 = 0.5.
+    assert p["point"] == pytest.approx(0.5) and p["tasks"] == ["TMaze-v0"] and p["runs"] == 3
+    assert p["interval"][0] <= 0.5 <= p["interval"][1]
+
+
 def test_aggregate_uses_the_seeds_common_to_the_compared_algorithms():
     a, b = "FlickerCartPole-v1", "CartPoleNoVel-v1"
     runs = _synthetic_runs({"adrqn": {a: [0.1, 0.2, 0.3], b: [0.4, 0.5]}, "dqn": {a: [0.0, 0.0], b: [0.0, 0.0, 0.0]}})
@@ -427,6 +444,17 @@ def test_suite_pairs_script_on_the_committed_records(capsys, monkeypatch):
     for row in rows:
         point = float(row.split("|")[4].split()[0])
         assert 0.0 <= point <= 1.0
+    tmaze = str(ROOT / "benchmarks" / "results" / "suite-tmaze-2026-12-15")  # entries of one task only
+    monkeypatch.setattr(
+        "sys.argv", ["suite_pairs.py", "--output", tmaze, "--reps", "50", "adrqn_episodes_explore:adrqn_window32"]
+    )
+    module.main()
+    assert (
+        capsys.readouterr()
+        .out.strip()
+        .splitlines()[-1]
+        .startswith("| adrqn_episodes_explore > adrqn_window32 | TMaze-v0 | 5 | ")
+    )
     for bad in ("nope:ddrqn", "ddrqn_ln:ddrqn_noln@TMaze-v0"):
         monkeypatch.setattr("sys.argv", ["suite_pairs.py", "--output", folder, bad])
         with pytest.raises(SystemExit):
