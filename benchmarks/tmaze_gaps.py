@@ -22,7 +22,8 @@ shows how close the learnt gaps stay to 0.
 
 ``--forced-corridor`` trains and probes on the same maze with the walk taken out (:class:`ForcedCorridor`: every
 action in the corridor moves forward, so only the choice at the junction is the agent's): the memory part of the
-task alone, 20 blank steps between the cue and the decision. ``--forget-bias 1`` sets the LSTMs' forget-gate biases
+task alone, 20 blank steps between the cue and the decision. ``--corridor-length`` changes that delay (the model is
+still the suite's for ``TMaze-v0``: where a memory of 20 steps is not learnt, a shorter one shows where it starts). ``--forget-bias 1`` sets the LSTMs' forget-gate biases
 to 1 before training (Gers et al. 2000; Jozefowicz et al. 2015; PyTorch's own initialisation leaves them near 0, a
 memory that halves per step until learnt otherwise).
 """
@@ -53,8 +54,9 @@ class ForcedCorridor(gym.Wrapper):
         return self.env.step(action)
 
 
-def make_maze(forced: bool) -> gym.Env:
-    return PrevActionWrapper(ForcedCorridor(TMaze()) if forced else TMaze())
+def make_maze(forced: bool, corridor_length: int = 20) -> gym.Env:
+    maze = TMaze(corridor_length=corridor_length)
+    return PrevActionWrapper(ForcedCorridor(maze) if forced else maze)
 
 
 def _greedy_q(model, net, obs, state, start):
@@ -64,11 +66,11 @@ def _greedy_q(model, net, obs, state, start):
     return model._unrescale(q).squeeze(0).numpy(), state
 
 
-def probe(model, cue: int, forced: bool = False) -> dict:
+def probe(model, cue: int, forced: bool = False, corridor_length: int = 20) -> dict:
     """The gaps along the optimal path from ``cue`` and the greedy episode's outcome."""
     model.policy.sync_average()
     net = model.policy.q_net_average if model.policy.q_net_average is not None else model.policy.q_net
-    env = make_maze(forced)
+    env = make_maze(forced, corridor_length)
     seed = 0
     while True:  # a seed whose episode shows this cue
         obs, _ = env.reset(seed=seed)
@@ -100,13 +102,15 @@ def probe(model, cue: int, forced: bool = False) -> dict:
 
 
 class Probe(BaseCallback):
-    def __init__(self, every: int, forced: bool = False) -> None:
+    def __init__(self, every: int, forced: bool = False, corridor_length: int = 20) -> None:
         super().__init__()
-        self.every, self.forced, self.rows = every, forced, []
+        self.every, self.forced, self.corridor_length, self.rows = every, forced, corridor_length, []
 
     def _on_step(self) -> bool:
         if self.num_timesteps % self.every == 0:
-            self.rows.append((self.num_timesteps, [probe(self.model, cue, self.forced) for cue in (0, 1)]))
+            self.rows.append(
+                (self.num_timesteps, [probe(self.model, cue, self.forced, self.corridor_length) for cue in (0, 1)])
+            )
             self.model.policy.set_training_mode(False)
         return True
 
@@ -118,6 +122,12 @@ def main() -> None:
     parser.add_argument("--timesteps", type=int, default=50_000)
     parser.add_argument("--every", type=int, default=2_500)
     parser.add_argument("--forced-corridor", action="store_true", help="train and probe without the walk")
+    parser.add_argument(
+        "--corridor-length",
+        type=int,
+        default=20,
+        help="steps between the cue and the junction (TMaze-v0's 20 by default; the model is built for TMaze-v0)",
+    )
     parser.add_argument(
         "--forget-bias",
         type=float,
@@ -135,18 +145,25 @@ def main() -> None:
                     for name, param in lstm.named_parameters():
                         if name.startswith("bias_"):  # gates i, f, g, o: the forget gate is the second quarter
                             param[hidden : 2 * hidden] = args.forget_bias if name.startswith("bias_ih") else 0.0
-    if args.forced_corridor:
-        model.set_env(make_vec_env(lambda: make_maze(True), seed=args.seed))
-    callback = Probe(args.every, args.forced_corridor)
+    if args.corridor_length < 1:
+        parser.error(f"--corridor-length must be >= 1, got {args.corridor_length}")
+    if args.forced_corridor or args.corridor_length != 20:
+        model.set_env(make_vec_env(lambda: make_maze(args.forced_corridor, args.corridor_length), seed=args.seed))
+    callback = Probe(args.every, args.forced_corridor, args.corridor_length)
     start = time.perf_counter()
     model.learn(args.timesteps, callback=callback)
-    maze = "forced corridor" if args.forced_corridor else "TMaze-v0"
+    maze = ("forced corridor" if args.forced_corridor else "TMaze") + f" of {args.corridor_length} steps"
     print(f"# {args.algo} on {maze}, seed {args.seed}, {model.num_timesteps} steps in {time.perf_counter() - start:.0f} s")
     print("| steps | cue | corridor gap (min) | junction gap | Q(cued arm) | greedy episode |")
     print("|---|---|---|---|---|---|")
     for steps, probes in callback.rows:
         for cue, p in zip(("up", "down"), probes, strict=True):
             print(f"| {steps} | {cue} | {p['corridor']:+.3f} | {p['junction']:+.3f} | {p['q_cued']:.3f} | {p['outcome']} |")
+    late = [p["outcome"] for steps, probes in callback.rows if steps > model.num_timesteps // 2 for p in probes]
+    if late:
+        print(
+            f"# greedy episodes in the second half: {late.count('ok')} right, {late.count('wrong')} wrong, {late.count('wait')} waiting"
+        )
 
 
 if __name__ == "__main__":

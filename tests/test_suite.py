@@ -475,3 +475,13 @@ def test_tmaze_gaps_script_probes_the_greedy_values(capsys, monkeypatch):
     for row in rows:
         cells = [c.strip() for c in row.split("|")[1:-1]]
         assert all(np.isfinite(float(c)) for c in cells[2:5]) and cells[5] in ("ok", "wait", "wrong")
+    # A shorter forced corridor: the probes walk that maze (its junction, its delay), and a bad length is refused.
+    monkeypatch.setattr("sys.argv", [*args, "--forced-corridor", "--corridor-length", "5"])
+    module.main()
+    out = capsys.readouterr().out
+    assert "forced corridor of 5 steps" in out and "# greedy episodes in the second half:" in out
+    assert module.make_maze(True, 5).unwrapped.corridor_length == 5
+    monkeypatch.setattr("sys.argv", [*args, "--corridor-length", "0"])
+    with pytest.raises(SystemExit):
+        module.main()
+    assert "--corridor-length must be >= 1" in capsys.readouterr().err
