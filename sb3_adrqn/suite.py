@@ -429,6 +429,14 @@ ALGOS: dict[str, Algo] = {
             kwargs={"double_q": True},
         ),
         ADRQN_DEFAULTS.with_layer_norm(),
+        ADRQN_DEFAULTS.variant(
+            "adrqn_stored_state",
+            "sb3_adrqn `ADRQN`, library defaults plus R2D2's stored state with a burn-in (`stored_state=True, "
+            "burn_in=10`: each training window starts from the acting-time LSTM state of the step 10 steps before it, "
+            "warmed up over those 10 steps), previous action through `PrevActionWrapper`",
+            stored_state=True,
+            burn_in=10,
+        ),
         ADRQN_WINDOW32,
         ADRQN_WINDOW32.variant(
             "adrqn_window32_noavg",
