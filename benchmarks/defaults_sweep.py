@@ -126,6 +126,9 @@ CONFIGS.update(
         "0.3-gs64-b128": {**CONFIGS["defaults-0.3"], "gradient_steps": 64, "batch_size": 128},
         "0.3-lr5e-4": {**CONFIGS["defaults-0.3"], "learning_rate": 5e-4},
         "0.3-ss-bi10": {**CONFIGS["defaults-0.3"], "stored_state": True, "burn_in": 10},
+        # Stored state held flickering CartPole (2 seeds) at twice the cost per update: is the burn-in needed?
+        "0.3-ss": {**CONFIGS["defaults-0.3"], "stored_state": True},
+        "0.3-ss-bi5": {**CONFIGS["defaults-0.3"], "stored_state": True, "burn_in": 5},
         # Value rescaling was chosen under the 0.2.0 schedule, whose values never reached their bound; under the phase
         # schedule they do, and h compresses them there (h'(Q) ≈ 1 / (2√Q): the 13 return units between a pole that
         # falls in 200 steps and one that never falls shrink to about 0.7), where the cart-centring gaps lie.
