@@ -472,6 +472,13 @@ ALGOS: dict[str, Algo] = {
             exploration_final_eps=0.1,
         ),
         DRQN_DEFAULTS,
+        DRQN_DEFAULTS.variant(
+            "drqn_stored_state",
+            "sb3_adrqn `DRQN`, library defaults plus R2D2's stored state with a burn-in (`stored_state=True, "
+            "burn_in=10`, as `adrqn_stored_state`)",
+            stored_state=True,
+            burn_in=10,
+        ),
         DRQN_DEFAULTS.with_layer_norm(),
         Algo(
             "drqn_0.2",
