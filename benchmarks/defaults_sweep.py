@@ -129,6 +129,8 @@ CONFIGS.update(
         # Stored state held flickering CartPole (2 seeds) at twice the cost per update: is the burn-in needed?
         "0.3-ss": {**CONFIGS["defaults-0.3"], "stored_state": True},
         "0.3-ss-bi5": {**CONFIGS["defaults-0.3"], "stored_state": True, "burn_in": 5},
+        # ... or is it the burn-in alone (every trained step has 10 steps of context, from a zero state)?
+        "0.3-bi10": {**CONFIGS["defaults-0.3"], "burn_in": 10},
         # Value rescaling was chosen under the 0.2.0 schedule, whose values never reached their bound; under the phase
         # schedule they do, and h compresses them there (h'(Q) ≈ 1 / (2√Q): the 13 return units between a pole that
         # falls in 200 steps and one that never falls shrink to about 0.7), where the cart-centring gaps lie.
