@@ -437,6 +437,13 @@ ALGOS: dict[str, Algo] = {
             stored_state=True,
             burn_in=10,
         ),
+        ADRQN_DEFAULTS.variant(
+            "adrqn_stored_state_no_burn_in",
+            "sb3_adrqn `ADRQN`, library defaults plus R2D2's stored state without a burn-in (`stored_state=True`: each "
+            "training window starts from the acting-time LSTM state of its first step; no extra computation), "
+            "previous action through `PrevActionWrapper`",
+            stored_state=True,
+        ),
         ADRQN_WINDOW32,
         ADRQN_WINDOW32.variant(
             "adrqn_window32_noavg",
