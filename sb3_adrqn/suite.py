@@ -480,6 +480,12 @@ ALGOS: dict[str, Algo] = {
         ),
         DRQN_DEFAULTS,
         DRQN_DEFAULTS.variant(
+            "drqn_stored_state_no_burn_in",
+            "sb3_adrqn `DRQN`, library defaults plus R2D2's stored state without a burn-in (`stored_state=True`, as "
+            "`adrqn_stored_state_no_burn_in`)",
+            stored_state=True,
+        ),
+        DRQN_DEFAULTS.variant(
             "drqn_stored_state",
             "sb3_adrqn `DRQN`, library defaults plus R2D2's stored state with a burn-in (`stored_state=True, "
             "burn_in=10`, as `adrqn_stored_state`)",
