@@ -31,6 +31,7 @@ atari:
   loss: 'mse'
   value_rescaling: False  # the paper learns Q itself (the class default rescales)
   average_tau: 0.0  # greedy actions from the online network (the class default averages)
+  stored_state: False  # zero-state windows, the paper's (the class default starts from the stored state)
   policy_kwargs: "dict(optimizer_class=th.optim.Adadelta, optimizer_kwargs=dict(rho=0.95))"
 
 # CartPole without the velocity entries (the Zoo's CartPoleNoVel-v1): needs memory to balance.
@@ -51,6 +52,7 @@ CartPoleNoVel-v1:
   exploration_final_eps: 0.02
   sequence_length: 10
   average_tau: 0.0005
+  stored_state: True
   policy_kwargs: "dict(lstm_hidden_size=64, action_embedding_dim=16, layer_norm=True)"  # DDRQN's default for vector observations
 
 # CartPole-v1 with each observation blanked with probability 0.5 (registered by sb3_adrqn).
@@ -71,6 +73,7 @@ FlickerCartPole-v1:
   exploration_final_eps: 0.02
   sequence_length: 10
   average_tau: 0.0005
+  stored_state: True
   policy_kwargs: "dict(lstm_hidden_size=64, action_embedding_dim=16, layer_norm=True)"  # DDRQN's default for vector observations
 
 # MinAtar Breakout (pip install minatar) with flicker 0.5: a pixel POMDP that trains on a CPU.
@@ -94,4 +97,5 @@ MinAtar/Breakout-v1:
   exploration_final_eps: 0.02
   sequence_length: 10
   average_tau: 0.0  # as measured (greedy actions from the online network)
+  stored_state: False  # as measured (zero-state windows)
   policy_kwargs: "dict(features_extractor_kwargs=dict(conv_layers=[(16, 3, 1)]), lstm_hidden_size=128, action_embedding_dim=32)"

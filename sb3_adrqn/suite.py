@@ -311,7 +311,12 @@ TASKS: dict[str, Task] = {
 
 
 #: The class defaults of 0.2.0 where 0.3.0 changed them (the suite's ``*_0.2`` rows keep measuring them).
-DEFAULTS_0_2: dict[str, Any] = dict(batch_size=32, train_freq=4, gradient_steps=1, target_update_interval=500, average_tau=0.0)
+DEFAULTS_0_2: dict[str, Any] = dict(
+    batch_size=32, train_freq=4, gradient_steps=1, target_update_interval=500, average_tau=0.0, stored_state=False
+)
+#: Windows unrolled from a zero state, the paper's and the class default until stored state replaced it: the entries
+#: measured before keep it, so that their records stay what they rerun.
+ZERO_STATE: dict[str, Any] = dict(stored_state=False)
 
 
 @dataclass(frozen=True)
@@ -345,6 +350,13 @@ class Algo:
     def variant(self, name: str, description: str, **kwargs: Any) -> Algo:
         """The same contender named ``name``, with ``kwargs`` on top of its own keyword arguments."""
         return replace(self, name=name, description=description, kwargs={**self.kwargs, **kwargs})
+
+    def with_zero_state(self) -> Algo:
+        """
+        The same contender, same name, with training windows unrolled from a zero state (``stored_state=False``):
+        the entries measured before the stored state became the class default keep measuring what they did.
+        """
+        return self.variant(self.name, f"{self.description}; windows from a zero state (`stored_state=False`)", **ZERO_STATE)
 
     def with_layer_norm(self, on: bool = True) -> Algo:
         """
@@ -388,22 +400,31 @@ DDRQN_DEFAULTS = Algo(
 ADRQN_WINDOW32 = replace(ADRQN_DEFAULTS, tasks=("TMaze-v0",)).variant(
     "adrqn_window32",
     "sb3_adrqn `ADRQN`, library defaults but training windows of 32 steps (`sequence_length=32`), longer "
-    "than the T-maze's 20-step corridor",
+    "than the T-maze's 20-step corridor, from a zero state (`stored_state=False`)",
     sequence_length=32,
+    **ZERO_STATE,
 )
 ADRQN_EPISODES = replace(ADRQN_DEFAULTS, tasks=("TMaze-v0",)).variant(
     "adrqn_episodes",
     "sb3_adrqn `ADRQN`, library defaults but whole-episode windows: `sequence_length=84` (the T-maze's time "
     "limit) with half of each batch from episode starts (`replay_buffer_kwargs=dict(episode_start_fraction="
-    "0.5)`), so that a window holds the cue and the junction however long the agent takes to get there",
+    "0.5)`), so that a window holds the cue and the junction however long the agent takes to get there, from a "
+    "zero state (`stored_state=False`)",
     sequence_length=84,
     replay_buffer_kwargs={"episode_start_fraction": 0.5},
+    **ZERO_STATE,
 )
 
 ALGOS: dict[str, Algo] = {
     algo.name: algo
     for algo in (
         ADRQN_DEFAULTS,
+        ADRQN_DEFAULTS.variant(
+            "adrqn_zero_state",
+            "sb3_adrqn `ADRQN`, library defaults but training windows from a zero state (`stored_state=False`: the "
+            "paper's, and the class default until the stored state), previous action through `PrevActionWrapper`",
+            **ZERO_STATE,
+        ),
         Algo(
             "adrqn_0.2",
             "sb3_adrqn `ADRQN` with the class defaults of 0.2.0 (an update of 32 windows every 4 steps, the target "
@@ -427,8 +448,8 @@ ALGOS: dict[str, Algo] = {
             prev_action=True,
             model_class="ADRQN",
             kwargs={"double_q": True},
-        ),
-        ADRQN_DEFAULTS.with_layer_norm(),
+        ).with_zero_state(),
+        ADRQN_DEFAULTS.with_layer_norm().with_zero_state(),
         ADRQN_DEFAULTS.variant(
             "adrqn_stored_state",
             "sb3_adrqn `ADRQN`, library defaults plus R2D2's stored state with a burn-in (`stored_state=True, "
@@ -480,6 +501,12 @@ ALGOS: dict[str, Algo] = {
         ),
         DRQN_DEFAULTS,
         DRQN_DEFAULTS.variant(
+            "drqn_zero_state",
+            "sb3_adrqn `DRQN`, library defaults but training windows from a zero state (`stored_state=False`, as "
+            "`adrqn_zero_state`)",
+            **ZERO_STATE,
+        ),
+        DRQN_DEFAULTS.variant(
             "drqn_stored_state_no_burn_in",
             "sb3_adrqn `DRQN`, library defaults plus R2D2's stored state without a burn-in (`stored_state=True`, as "
             "`adrqn_stored_state_no_burn_in`)",
@@ -492,7 +519,7 @@ ALGOS: dict[str, Algo] = {
             stored_state=True,
             burn_in=10,
         ),
-        DRQN_DEFAULTS.with_layer_norm(),
+        DRQN_DEFAULTS.with_layer_norm().with_zero_state(),
         Algo(
             "drqn_0.2",
             "sb3_adrqn `DRQN` with the class defaults of 0.2.0 (observations only)",
@@ -505,13 +532,13 @@ ALGOS: dict[str, Algo] = {
             description="sb3_adrqn `DDRQN` with layer normalisation given explicitly (`policy_kwargs=dict(layer_norm="
             "True)`): the same computation as `ddrqn`, whose default has it since 0.3.0; the name of the runs made "
             "before, previous action through `PrevActionWrapper`",
-        ),
+        ).with_zero_state(),
         replace(
             DDRQN_DEFAULTS.with_layer_norm(False),
             description="sb3_adrqn `DDRQN`, library defaults without layer normalisation (`policy_kwargs=dict("
             "layer_norm=False)`: DDRQN's network until 0.3.0 made it the default), previous action through "
             "`PrevActionWrapper`",
-        ),
+        ).with_zero_state(),
         Algo("rppo", "sb3-contrib `RecurrentPPO`, library defaults, 8 envs", n_envs=8),
         Algo(
             "rppo_zoo",

@@ -231,6 +231,7 @@ def test_double_q_target_uses_online_argmax_and_target_values():
         n_steps=1,
         value_rescaling=False,
         learning_rate=0.0,
+        stored_state=False,  # windows from zeros, as the recomputation below starts them
         seed=0,
         **FAST,
     )
@@ -392,7 +393,7 @@ def test_burn_in_training():
 
 def test_burn_in_buffer_checks_and_upgrade(tmp_path):
     env = make_flicker_env("CartPole-v1", seed=0)
-    model = ADRQN("MlpLstmPolicy", env, policy_kwargs=SMALL, sequence_length=5, burn_in=3, **FAST)
+    model = ADRQN("MlpLstmPolicy", env, policy_kwargs=SMALL, sequence_length=5, burn_in=3, stored_state=False, **FAST)
     model.learn(100)
     model.save_replay_buffer(tmp_path / "buffer.pkl")
     other = ADRQN("MlpLstmPolicy", env, policy_kwargs=SMALL, sequence_length=6, burn_in=2, **FAST)
@@ -520,7 +521,7 @@ def test_stored_state_training_with_burn_in(monkeypatch):
                     expected.append(q[0])
             real = data.mask[b].bool()
             th.testing.assert_close(batched[b, :5][real], th.stack(expected)[real], rtol=1e-5, atol=1e-5)
-    plain = ADRQN("MlpLstmPolicy", env, policy_kwargs=SMALL, **FAST)
+    plain = ADRQN("MlpLstmPolicy", env, policy_kwargs=SMALL, stored_state=False, **FAST)  # the paper's zero state
     plain.learn(60)
     assert plain.replay_buffer.sample(4).start_states is None
 

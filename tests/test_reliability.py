@@ -60,7 +60,7 @@ def test_keyboard_interrupt_keeps_a_usable_model(tmp_path):
 
 def test_sigint_during_add_is_deferred_until_the_step_is_written():
     env = make_flicker_env("CartPole-v1", seed=0)
-    model = ADRQN("MlpLstmPolicy", env, policy_kwargs=SMALL, **FAST)
+    model = ADRQN("MlpLstmPolicy", env, policy_kwargs=SMALL, stored_state=False, **FAST)  # add() without acting states
     buffer = model.replay_buffer
     obs = env.reset()
     original = buffer._write

@@ -434,13 +434,14 @@ def test_suite_pairs_script_on_the_committed_records(capsys, monkeypatch):
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     folder = str(ROOT / "benchmarks" / "results" / "suite-ln-2026-12-15")
-    pairs = ["ddrqn_ln:ddrqn_noln@CartPoleNoVel-v1", "adrqn:ddrqn_ln@CartPoleNoVel-v1"]  # the second is no report pair
-    assert ("adrqn", "ddrqn_ln") not in suite.IMPROVEMENT_PAIRS
+    # The second pair is no report pair.
+    pairs = ["ddrqn_ln:ddrqn_noln@CartPoleNoVel-v1", "adrqn_zero_state:ddrqn_ln@CartPoleNoVel-v1"]
+    assert ("adrqn_zero_state", "ddrqn_ln") not in suite.IMPROVEMENT_PAIRS
     monkeypatch.setattr("sys.argv", ["suite_pairs.py", "--output", folder, "--reps", "50", *pairs])
     module.main()
     rows = capsys.readouterr().out.strip().splitlines()[-2:]
     assert rows[0].startswith("| ddrqn_ln > ddrqn_noln | CartPoleNoVel-v1 | 5 | ")
-    assert rows[1].startswith("| adrqn > ddrqn_ln | CartPoleNoVel-v1 | 5 | ")
+    assert rows[1].startswith("| adrqn_zero_state > ddrqn_ln | CartPoleNoVel-v1 | 5 | ")
     for row in rows:
         point = float(row.split("|")[4].split()[0])
         assert 0.0 <= point <= 1.0

@@ -118,8 +118,9 @@ def _default_extractor_class(policy_class: type[BasePolicy]) -> type | None:
 
 
 #: Attributes whose class default changed after models were saved without them: loading a file that lacks one gives
-#: it the value it behaved with (0.3.0 made ``average_tau=0.0005`` the default; earlier files keep no average).
-LEGACY_DEFAULTS: dict[str, Any] = {"average_tau": 0.0}
+#: it the value it behaved with (0.3.0 made ``average_tau=0.0005`` and ``stored_state=True`` the defaults; a file
+#: without them keeps no average and zero-state windows).
+LEGACY_DEFAULTS: dict[str, Any] = {"average_tau": 0.0, "stored_state": False}
 
 
 class ADRQN(DQN):
@@ -128,16 +129,17 @@ class ADRQN(DQN):
 
     The previous action (one-hot, embedded by a dense layer) is concatenated with the observation features; an LSTM
     integrates the sequence of ``(a_{t-1}, o_t)`` pairs; a linear head gives the Q-values. Training uses "random
-    updates": windows of ``sequence_length`` consecutive steps from one episode, unrolled from a zero hidden state,
+    updates": windows of ``sequence_length`` consecutive steps from one episode, unrolled from a zero hidden state
+    (the paper's; by default from the acting-time state stored with the window's first step, R2D2's stored state),
     with a masked TD loss on every step. During collection the LSTM state is carried per env, advanced on every
     step (ε-random and warm-up steps included) and reset at each env's episode start.
 
     Paper: https://arxiv.org/abs/1704.07978. The defaults serve small vector POMDPs (flickering CartPole-sized tasks on
     a CPU: Adam 1e-3, a 50k buffer, learning after 1k steps, updates in phases of 128 gradient steps on 64 windows
-    every 256 steps against a target copied once per phase, ε to 0.02 over 20% of training, greedy actions from a
-    Polyak average of the weights, a 64-unit LSTM and a 16-unit action embedding for vector observations, and for
-    DDRQN layer normalisation before the Q head; see docs/adrqn.md, "Parameters"); the paper's own settings are
-    :func:`paper_hyperparameters`.
+    every 256 steps against a target copied once per phase, windows started from the stored acting-time state, ε to
+    0.02 over 20% of training, greedy actions from a Polyak average of the weights, a 64-unit LSTM and a 16-unit
+    action embedding for vector observations, and for DDRQN layer normalisation before the Q head; see docs/adrqn.md,
+    "Parameters"); the paper's own settings are :func:`paper_hyperparameters`.
 
     :param policy: The policy model to use (``MlpLstmPolicy``, ``CnnLstmPolicy``, ``MultiInputLstmPolicy``)
     :param env: The environment to learn from (if registered in Gym, can be str). Action-using variants need the
@@ -180,8 +182,10 @@ class ADRQN(DQN):
         of the window (fewer at its end), then ``γ^m`` times the target value unless the episode terminated. 1
         (default) is the paper's one-step target.
     :param stored_state: R2D2's stored state: keep the acting-time LSTM state of every step in the buffer and start
-        each training window from it instead of zeros (best combined with ``burn_in``). Off by default (the paper's
-        zero state); costs ``2 × n_layers × hidden`` floats per transition.
+        each training window from it instead of zeros (R2D2 adds a ``burn_in``). On by default: on flickering CartPole
+        it lifted the final score from 188.2 to 413.9 over 5 seeds (CartPoleNoVel: 446.1 and 441.6), at no extra
+        computation (docs/results.md, "Stored state"); costs ``2 × n_layers × hidden`` floats per transition (512
+        bytes with the 64-unit vector LSTM). Off: the paper's zero-state windows (:func:`paper_hyperparameters`).
     :param double_q: Double Q-learning (van Hasselt et al. 2016): the online net chooses the next action and the target
         net values it. Off by default (the paper uses the max of the target net; on top of the 0.3.0 defaults it
         lifted flickering CartPole and lowered CartPoleNoVel, docs/results.md).
@@ -261,7 +265,7 @@ class ADRQN(DQN):
         value_rescaling: bool = True,
         burn_in: int = 0,
         n_steps: int = 1,
-        stored_state: bool = False,
+        stored_state: bool = True,
         prioritized: bool = False,
         priority_alpha: float = 0.6,
         priority_beta: float = 0.4,

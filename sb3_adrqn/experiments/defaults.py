@@ -17,6 +17,7 @@ VECTOR_DEFAULTS: dict[str, Any] = dict(
     exploration_fraction=0.2,
     exploration_final_eps=0.02,
     average_tau=0.0005,
+    stored_state=True,
     policy_kwargs=dict(lstm_hidden_size=64, action_embedding_dim=16),
 )
 #: Defaults for MinAtar (10×10 frames): one 3×3 convolution, a 128-unit LSTM.
@@ -31,6 +32,7 @@ MINATAR_DEFAULTS: dict[str, Any] = dict(
     exploration_fraction=0.2,
     exploration_final_eps=0.02,
     average_tau=0.0,  # greedy actions from the online network, as these defaults were measured (before 0.3.0)
+    stored_state=False,  # zero-state windows, as measured
     policy_kwargs=dict(
         features_extractor_kwargs=dict(conv_layers=[(16, 3, 1)]), lstm_hidden_size=128, action_embedding_dim=32
     ),
@@ -47,6 +49,7 @@ ATARI_DEFAULTS: dict[str, Any] = dict(
     exploration_fraction=0.1,
     exploration_final_eps=0.1,
     average_tau=0.0,  # greedy actions from the online network, as these defaults were measured (before 0.3.0)
+    stored_state=False,  # zero-state windows, as measured
     policy_kwargs=dict(lstm_hidden_size=512, action_embedding_dim=512),
 )
 
