@@ -126,7 +126,7 @@ CONFIGS.update(
         "0.3-gs64-b128": {**CONFIGS["defaults-0.3"], "gradient_steps": 64, "batch_size": 128},
         "0.3-lr5e-4": {**CONFIGS["defaults-0.3"], "learning_rate": 5e-4},
         "0.3-ss-bi10": {**CONFIGS["defaults-0.3"], "stored_state": True, "burn_in": 10},
-        # Stored state held flickering CartPole (2 seeds) at twice the cost per update: is the burn-in needed?
+        # Stored state with a burn-in held flickering CartPole (2 seeds) at 1.3-1.7x the time: is the burn-in needed?
         "0.3-ss": {**CONFIGS["defaults-0.3"], "stored_state": True},
         "0.3-ss-bi5": {**CONFIGS["defaults-0.3"], "stored_state": True, "burn_in": 5},
         # ... or is it the burn-in alone (every trained step has 10 steps of context, from a zero state)?

@@ -1305,13 +1305,18 @@ def probability_of_improvement(
         return _improvement(_normalised_table(runs, randoms), pairs, reps, seed)
 
 
+def _have_common_seeds(table: dict[tuple[str, str], dict[int, float]], task: str, names: Sequence[str]) -> bool:
+    """Whether every algorithm of ``names`` has a run of ``task`` with one seed in common."""
+    return bool(set.intersection(*(set(table.get((task, a), {})) for a in names)))
+
+
 def _improvement(
     table: dict[tuple[str, str], dict[int, float]], pairs: Sequence[tuple[str, str]], reps: int, seed: int
 ) -> dict[str, dict[str, Any]]:
     rly, metrics, _ = import_rliable()
     improvement = {}
     for x, y in pairs:
-        pair_tasks = [t for t in TASKS if set(table.get((t, x), {})) & set(table.get((t, y), {}))]
+        pair_tasks = [t for t in TASKS if _have_common_seeds(table, t, (x, y))]
         if not pair_tasks:
             continue
         pair_scores, pair_seeds, _ = _score_matrices(table, [x, y], pair_tasks)
@@ -1349,10 +1354,7 @@ def _aggregate(
     if not algos:
         return None
 
-    def have_common_seeds(task: str, names: Sequence[str]) -> bool:
-        return bool(set.intersection(*(set(table.get((task, a), {})) for a in names)))
-
-    tasks = [t for t in present_tasks if have_common_seeds(t, algos)]
+    tasks = [t for t in present_tasks if _have_common_seeds(table, t, algos)]
     excluded = [t for t in present_tasks if t not in tasks]
     if not tasks:
         return None
