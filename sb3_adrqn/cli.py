@@ -41,6 +41,26 @@ def _json_object(text: str) -> dict[str, Any]:
     return value
 
 
+def _num_threads(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a whole number, got {text!r}") from None
+    if value == 0 or value < -1:
+        raise argparse.ArgumentTypeError(f"must be a positive number of threads, or -1 for torch's default, got {value}")
+    return value
+
+
+def _add_num_threads(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--num-threads",
+        type=_num_threads,
+        default=-1,
+        help="torch threads (torch.set_num_threads; default -1: torch's own, one per core). 1 keeps a run from "
+        "slowing down when other processes share the cores",
+    )
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = _Parser(prog=PROG, description="ADRQN / DRQN / DDRQN for Stable-Baselines3")
     parser.add_argument("--debug", action="store_true", help=f"show tracebacks (also: {DEBUG_ENV}=1)")
@@ -61,6 +81,7 @@ def _parser() -> argparse.ArgumentParser:
     tr.add_argument("--prev-reward", action="store_true", help="feed the previous reward beside the previous action")
     tr.add_argument("--output", default="runs", help="folder for the run folders (model, logs, results)")
     tr.add_argument("--device", default="auto")
+    _add_num_threads(tr)
     tr.add_argument(
         "--hyperparams",
         type=_json_object,
@@ -80,6 +101,7 @@ def _parser() -> argparse.ArgumentParser:
     ev.add_argument("--csv", help="write the episode scores to this CSV file")
     ev.add_argument("--json", help="write the results to this JSON file")
     ev.add_argument("--device", default="auto")
+    _add_num_threads(ev)
 
     ge = commands.add_parser("generalize", help="scores across observation probabilities (paper Figures 4-5)")
     ge.add_argument("model")
@@ -89,6 +111,7 @@ def _parser() -> argparse.ArgumentParser:
     ge.add_argument("--seed", type=int, default=0)
     ge.add_argument("--output", help="folder for generalize.csv / generalize.png (default: the model's folder)")
     ge.add_argument("--device", default="auto")
+    _add_num_threads(ge)
 
     co = commands.add_parser("compare", help="learning curves and a results table of several runs")
     co.add_argument("runs", nargs="+", help="run folders written by train")
@@ -106,6 +129,10 @@ def _model_env(args: argparse.Namespace) -> None:
 
 
 def _run(args: argparse.Namespace) -> None:
+    if getattr(args, "num_threads", -1) > 0:
+        import torch as th
+
+        th.set_num_threads(args.num_threads)
     if args.command == "train":
         results = experiments.train(
             algo=args.algo,

@@ -465,6 +465,12 @@ ALGOS: dict[str, Algo] = {
             "previous action through `PrevActionWrapper`",
             stored_state=True,
         ),
+        ADRQN_DEFAULTS.variant(
+            "adrqn_stored_state_ln",
+            f"sb3_adrqn `ADRQN`, library defaults (stored state) plus {LAYER_NORM_TEXT}, previous action through "
+            "`PrevActionWrapper`",
+            policy_kwargs={"layer_norm": True},
+        ),
         ADRQN_WINDOW32,
         ADRQN_WINDOW32.variant(
             "adrqn_window32_noavg",

@@ -5,6 +5,7 @@ import sys
 
 import numpy as np
 import pytest
+import torch as th
 
 from sb3_adrqn import ADRQN
 from sb3_adrqn.cli import main
@@ -16,26 +17,33 @@ TINY = {"learning_starts": 100, "buffer_size": 1000, "train_freq": 4, "gradient_
 
 
 def test_train_command_tiny_budget(tmp_path, capsys):
-    code = main(
-        [
-            "train",
-            "--timesteps",
-            "300",
-            "--eval-episodes",
-            "2",
-            "--output",
-            str(tmp_path),
-            "--no-progress-bar",
-            "--hyperparams",
-            json.dumps(TINY),
-        ]
-    )
+    threads = th.get_num_threads()
+    try:
+        code = main(
+            [
+                "train",
+                "--timesteps",
+                "300",
+                "--eval-episodes",
+                "2",
+                "--output",
+                str(tmp_path),
+                "--no-progress-bar",
+                "--num-threads",
+                "1",
+                "--hyperparams",
+                json.dumps(TINY),
+            ]
+        )
+    finally:
+        th.set_num_threads(threads)
     assert code == 0
     out = capsys.readouterr().out
     assert "final evaluation over 2 episodes" in out and "±" in out
     run_dir = tmp_path / "adrqn_CartPole-v1_flicker0.5_seed0"
     results = json.loads((run_dir / "results.json").read_text())
     assert results["timesteps"] >= 300 and results["flicker"] == 0.5
+    assert results["torch_threads"] == 1  # --num-threads reached torch
     model = ADRQN.load(run_dir / "model.zip")
     assert model.policy.action_input == "coupled"
     assert list((run_dir / "monitor").glob("*.monitor.csv"))

@@ -59,6 +59,8 @@ def _error(capsys, argv):
         (["generalize", "x.zip", "--probs", "0:1:0"], "the grid step must be > 0"),
         (["compare", "no/such/run"], "run folder no/such/run not found"),
         (["train", "--bogus"], "unrecognized arguments: --bogus"),
+        (["train", "--num-threads", "0"], "argument --num-threads: must be a positive number of threads, or -1"),
+        (["evaluate", "x.zip", "--num-threads", "two"], "argument --num-threads: must be a whole number, got 'two'"),
     ],
 )
 def test_mistakes_are_one_line_errors_and_create_nothing(tmp_path, monkeypatch, capsys, argv, message):

@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Any, TypedDict
 
 import numpy as np
+import torch as th
 from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback, EvalCallback
 from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.vec_env import VecEnv, VecTransposeImage
@@ -354,6 +355,7 @@ def train(
         mean_reward=test["mean_reward"],
         std_reward=test["std_reward"],
         train_seconds=round(train_seconds, 1),
+        torch_threads=th.get_num_threads(),
         model_path=str(model_path),
         resumed_from=str(checkpoint[0]) if checkpoint else None,
     )
