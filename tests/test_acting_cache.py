@@ -170,7 +170,9 @@ def test_cache_follows_every_parameter_write():
 def test_cache_is_exact_through_training_with_soft_target_updates():
     """ADRQN's own writes (optimizer steps; polyak_update on the target, which never acts) leave acting exact."""
     env = make_vec_env("FlickerCartPole-v1", n_envs=1, seed=0, wrapper_class=PrevActionWrapper)
-    model = ADRQN("MlpLstmPolicy", env, learning_starts=50, train_freq=1, tau=0.5, target_update_interval=1, seed=0)
+    model = ADRQN(
+        "MlpLstmPolicy", env, learning_starts=50, train_freq=1, gradient_steps=1, tau=0.5, target_update_interval=1, seed=0
+    )  # an optimizer step and a soft target update after every step (not the default phases of 128 updates)
     model.learn(300)
     steps = []
     obs = env.reset()

@@ -45,7 +45,7 @@ def test_yaml_conventions():
             assert atari.get(key, defaults[key]) == value, f"{algo}.yml atari: {key}"
 
 
-def _train(tmp_path, algo, env_id, *extra):
+def _train(tmp_path, algo, env_id, *extra, learning_starts=100):
     args = [
         "train",
         "--algo",
@@ -61,7 +61,7 @@ def _train(tmp_path, algo, env_id, *extra):
         "--eval-freq",
         "-1",
         "--hyperparams",
-        "learning_starts:100",
+        f"learning_starts:{learning_starts}",
         "buffer_size:2000",
         *extra,
     ]
@@ -70,9 +70,10 @@ def _train(tmp_path, algo, env_id, *extra):
 
 @pytest.mark.parametrize("algo,env_id", ENTRIES)
 def test_train_then_enjoy(tmp_path, algo, env_id, capsys):
-    n_steps = "200" if "Pong" in env_id else "300"
+    # On Pong the paper's network updates after every step at about 0.5 s each on 2 cores: 20 updates show the plumbing
+    pong = "Pong" in env_id
     argv = list(sys.argv)
-    _train(tmp_path, algo, env_id, "-n", n_steps)
+    _train(tmp_path, algo, env_id, "-n", "200" if pong else "300", learning_starts=180 if pong else 100)
     assert sys.argv == argv  # rl_zoo3 reads sys.argv: main() sets it for the call and puts the process's back
     run = tmp_path / algo / f"{env_id.replace('/', '-')}_1"
     assert (run / f"{env_id.replace('/', '-')}.zip").exists() or list(run.glob("*.zip"))
