@@ -22,9 +22,9 @@ shows how close the learnt gaps stay to 0.
 
 ``--forced-corridor`` trains and probes on the same maze with the walk taken out (:class:`ForcedCorridor`: every
 action in the corridor moves forward, so only the choice at the junction is the agent's): the memory part of the
-task alone, 20 blank steps between the cue and the decision. ``--corridor-length`` changes that delay (the model is
-still the suite's for ``TMaze-v0``: where a memory of 20 steps is not learnt, a shorter one shows where it starts). ``--forget-bias 1`` sets the LSTMs' forget-gate biases
-to 1 before training (Gers et al. 2000; Jozefowicz et al. 2015; PyTorch's own initialisation leaves them near 0, a
+task alone, 20 blank steps between the cue and the decision. ``--corridor-length`` changes that delay (the model
+is still the suite's for ``TMaze-v0``: where a memory of 20 steps is not learnt, a shorter one shows where it
+starts). ``--forget-bias 1`` sets the LSTMs' forget-gate biases to 1 before training (Gers et al. 2000; Jozefowicz et al. 2015; PyTorch's own initialisation leaves them near 0, a
 memory that halves per step until learnt otherwise).
 """
 
@@ -42,6 +42,8 @@ from sb3_adrqn.envs import TMaze
 from sb3_adrqn.wrappers import PrevActionWrapper
 
 FORWARD, UP, DOWN = TMaze.FORWARD, TMaze.UP, TMaze.DOWN
+#: TMaze-v0's corridor (the registered env's default).
+CORRIDOR = TMaze().corridor_length
 
 
 class ForcedCorridor(gym.Wrapper):
@@ -54,7 +56,7 @@ class ForcedCorridor(gym.Wrapper):
         return self.env.step(action)
 
 
-def make_maze(forced: bool, corridor_length: int = 20) -> gym.Env:
+def make_maze(forced: bool, corridor_length: int = CORRIDOR) -> gym.Env:
     maze = TMaze(corridor_length=corridor_length)
     return PrevActionWrapper(ForcedCorridor(maze) if forced else maze)
 
@@ -66,7 +68,7 @@ def _greedy_q(model, net, obs, state, start):
     return model._unrescale(q).squeeze(0).numpy(), state
 
 
-def probe(model, cue: int, forced: bool = False, corridor_length: int = 20) -> dict:
+def probe(model, cue: int, forced: bool = False, corridor_length: int = CORRIDOR) -> dict:
     """The gaps along the optimal path from ``cue`` and the greedy episode's outcome."""
     model.policy.sync_average()
     net = model.policy.q_net_average if model.policy.q_net_average is not None else model.policy.q_net
@@ -102,7 +104,7 @@ def probe(model, cue: int, forced: bool = False, corridor_length: int = 20) -> d
 
 
 class Probe(BaseCallback):
-    def __init__(self, every: int, forced: bool = False, corridor_length: int = 20) -> None:
+    def __init__(self, every: int, forced: bool = False, corridor_length: int = CORRIDOR) -> None:
         super().__init__()
         self.every, self.forced, self.corridor_length, self.rows = every, forced, corridor_length, []
 
@@ -125,8 +127,8 @@ def main() -> None:
     parser.add_argument(
         "--corridor-length",
         type=int,
-        default=20,
-        help="steps between the cue and the junction (TMaze-v0's 20 by default; the model is built for TMaze-v0)",
+        default=CORRIDOR,
+        help=f"steps between the cue and the junction (TMaze-v0's {CORRIDOR} by default; the model is built for TMaze-v0)",
     )
     parser.add_argument(
         "--forget-bias",
@@ -147,7 +149,7 @@ def main() -> None:
                             param[hidden : 2 * hidden] = args.forget_bias if name.startswith("bias_ih") else 0.0
     if args.corridor_length < 1:
         parser.error(f"--corridor-length must be >= 1, got {args.corridor_length}")
-    if args.forced_corridor or args.corridor_length != 20:
+    if args.forced_corridor or args.corridor_length != CORRIDOR:
         model.set_env(make_vec_env(lambda: make_maze(args.forced_corridor, args.corridor_length), seed=args.seed))
     callback = Probe(args.every, args.forced_corridor, args.corridor_length)
     start = time.perf_counter()

@@ -1281,9 +1281,16 @@ def aggregate(
         both have runs (:data:`IMPROVEMENT_PAIRS` by default).
     :return: ``None`` when no task has runs of every compared algorithm.
     """
-    with warnings.catch_warnings():  # rliable hands arch a RandomState, which arch >= 7 deprecates
-        warnings.filterwarnings("ignore", "random_state is deprecated", FutureWarning)
+    with _rliable_quiet():
         return _aggregate(runs, randoms, expected, reps, seed, pairs)
+
+
+@contextlib.contextmanager
+def _rliable_quiet() -> Iterator[None]:
+    """Hide the one warning every rliable bootstrap gives: it hands arch a RandomState, which arch >= 7 deprecates."""
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", "random_state is deprecated", FutureWarning)
+        yield
 
 
 def probability_of_improvement(
@@ -1306,8 +1313,7 @@ def probability_of_improvement(
     :return: ``"X>Y"`` → ``point``, 95% ``interval``, ``tasks``, ``runs`` per task; a pair with no task in common is left
         out.
     """
-    with warnings.catch_warnings():  # rliable hands arch a RandomState, which arch >= 7 deprecates
-        warnings.filterwarnings("ignore", "random_state is deprecated", FutureWarning)
+    with _rliable_quiet():
         return _improvement(_normalised_table(runs, randoms), pairs, reps, seed)
 
 
