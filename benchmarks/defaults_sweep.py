@@ -129,6 +129,8 @@ CONFIGS.update(
         # Stored state with a burn-in held flickering CartPole (2 seeds) at 1.3-1.7x the time: is the burn-in needed?
         "0.3-ss": {**CONFIGS["defaults-0.3"], "stored_state": True},
         "0.3-ss-bi5": {**CONFIGS["defaults-0.3"], "stored_state": True, "burn_in": 5},
+        # On the stored-state default (0.3-ss), for CartPoleNoVel's slower climb to 500: 3-step returns.
+        "0.3-ss-n3": {**CONFIGS["defaults-0.3"], "stored_state": True, "n_steps": 3},
         # ... or is it the burn-in alone (every trained step has 10 steps of context, from a zero state)?
         "0.3-bi10": {**CONFIGS["defaults-0.3"], "burn_in": 10},
         # Value rescaling was chosen under the 0.2.0 schedule, whose values never reached their bound; under the phase
