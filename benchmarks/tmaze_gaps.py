@@ -24,8 +24,9 @@ shows how close the learnt gaps stay to 0.
 action in the corridor moves forward, so only the choice at the junction is the agent's): the memory part of the
 task alone, 20 blank steps between the cue and the decision. ``--corridor-length`` changes that delay (the model
 is still the suite's for ``TMaze-v0``: where a memory of 20 steps is not learnt, a shorter one shows where it
-starts). ``--forget-bias 1`` sets the LSTMs' forget-gate biases to 1 before training (Gers et al. 2000; Jozefowicz et al. 2015; PyTorch's own initialisation leaves them near 0, a
-memory that halves per step until learnt otherwise).
+starts). ``--forget-bias 1`` sets the LSTMs' forget-gate biases to 1 before training (Gers et al. 2000;
+Jozefowicz et al. 2015; PyTorch's own initialisation leaves them near 0, a memory that halves per step until learnt
+otherwise).
 """
 
 import argparse
@@ -42,8 +43,8 @@ from sb3_adrqn.envs import TMaze
 from sb3_adrqn.wrappers import PrevActionWrapper
 
 FORWARD, UP, DOWN = TMaze.FORWARD, TMaze.UP, TMaze.DOWN
-#: TMaze-v0's corridor (the registered env's default).
-CORRIDOR = TMaze().corridor_length
+#: TMaze-v0's corridor, as the registered env builds it (the suite's model is built for that env).
+CORRIDOR: int = gym.spec("TMaze-v0").kwargs["corridor_length"]
 
 
 class ForcedCorridor(gym.Wrapper):

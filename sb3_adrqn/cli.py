@@ -13,6 +13,8 @@ import traceback
 import warnings
 from typing import Any, NoReturn
 
+import torch as th
+
 from sb3_adrqn import experiments
 from sb3_adrqn.checks import UsageError
 from sb3_adrqn.common.atomic import write_text_atomic
@@ -130,8 +132,6 @@ def _model_env(args: argparse.Namespace) -> None:
 
 def _run(args: argparse.Namespace) -> None:
     if getattr(args, "num_threads", -1) > 0:
-        import torch as th
-
         th.set_num_threads(args.num_threads)
     if args.command == "train":
         results = experiments.train(
