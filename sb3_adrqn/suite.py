@@ -466,6 +466,12 @@ ALGOS: dict[str, Algo] = {
             stored_state=True,
         ),
         ADRQN_DEFAULTS.variant(
+            "adrqn_n3",
+            "sb3_adrqn `ADRQN`, library defaults (stored state) plus 3-step returns inside each window (`n_steps=3`), "
+            "previous action through `PrevActionWrapper`",
+            n_steps=3,
+        ),
+        ADRQN_DEFAULTS.variant(
             "adrqn_stored_state_ln",
             f"sb3_adrqn `ADRQN`, library defaults (stored state) plus {LAYER_NORM_TEXT}, previous action through "
             "`PrevActionWrapper`",
@@ -565,6 +571,7 @@ IMPROVEMENT_PAIRS = (
     ("adrqn", "rppo_zoo"),
     ("adrqn", "adrqn_0.2"),
     ("adrqn_dq", "adrqn"),
+    ("adrqn_n3", "adrqn"),
     ("adrqn_ln", "adrqn"),
     ("drqn_ln", "drqn"),
     ("ddrqn", "ddrqn_noln"),
