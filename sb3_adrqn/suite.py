@@ -471,6 +471,13 @@ ALGOS: dict[str, Algo] = {
             "previous action through `PrevActionWrapper`",
             n_steps=3,
         ),
+        replace(ADRQN_DEFAULTS, tasks=("TMaze-v0",)).variant(
+            "adrqn_munchausen",
+            "sb3_adrqn `ADRQN`, library defaults (stored state) plus Munchausen targets (`munchausen=True`: the "
+            "scaled log-policy bonus, which widens action gaps): in the T-maze's corridor forward gains only the "
+            "step penalty (0.01) over a no-op, a gap that the Q-values' noise swamps",
+            munchausen=True,
+        ),
         ADRQN_DEFAULTS.variant(
             "adrqn_stored_state_ln",
             f"sb3_adrqn `ADRQN`, library defaults (stored state) plus {LAYER_NORM_TEXT}, previous action through "
@@ -572,6 +579,7 @@ IMPROVEMENT_PAIRS = (
     ("adrqn", "adrqn_0.2"),
     ("adrqn_dq", "adrqn"),
     ("adrqn_n3", "adrqn"),
+    ("adrqn_munchausen", "adrqn"),
     ("adrqn_ln", "adrqn"),
     ("drqn_ln", "drqn"),
     ("ddrqn", "ddrqn_noln"),
