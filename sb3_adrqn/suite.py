@@ -538,6 +538,11 @@ ALGOS: dict[str, Algo] = {
             stored_state=True,
             burn_in=10,
         ),
+        DRQN_DEFAULTS.variant(
+            "drqn_n3",
+            "sb3_adrqn `DRQN`, library defaults (stored state) plus 3-step returns (`n_steps=3`, as `adrqn_n3`)",
+            n_steps=3,
+        ),
         DRQN_DEFAULTS.with_layer_norm().with_zero_state(),
         Algo(
             "drqn_0.2",
@@ -546,6 +551,12 @@ ALGOS: dict[str, Algo] = {
             kwargs=dict(DEFAULTS_0_2),
         ),
         DDRQN_DEFAULTS,
+        DDRQN_DEFAULTS.variant(
+            "ddrqn_n3",
+            "sb3_adrqn `DDRQN`, library defaults plus 3-step returns (`n_steps=3`, as `adrqn_n3`), previous action "
+            "through `PrevActionWrapper`",
+            n_steps=3,
+        ),
         replace(
             DDRQN_DEFAULTS.with_layer_norm(),
             description="sb3_adrqn `DDRQN` with layer normalisation given explicitly (`policy_kwargs=dict(layer_norm="
