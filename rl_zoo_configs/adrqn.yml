@@ -32,14 +32,16 @@ atari:
   value_rescaling: False  # the paper learns Q itself (the class default rescales)
   average_tau: 0.0  # greedy actions from the online network (the class default averages)
   stored_state: False  # zero-state windows, the paper's (the class default starts from the stored state)
+  n_steps: 1  # one-step targets, the paper's (the class default uses 3-step returns)
   policy_kwargs: "dict(optimizer_class=th.optim.Adadelta, optimizer_kwargs=dict(rho=0.95))"
 
 # CartPole without the velocity entries (the Zoo's CartPoleNoVel-v1): needs memory to balance.
 # The class defaults (0.3.0), spelled out: windows started from the stored acting-time LSTM state
-# (stored_state), the update in phases (128 updates of 64 windows every 256 steps, the
-# target copied once per phase, like the Zoo's tuned DQN CartPole entries) and greedy actions from a Polyak average
-# of the weights: final 442 +- 70 over 5 seeds at 50k steps (446 +- 78 with zero-state windows, 116 +- 44 with the
-# 0.2.0 defaults; docs/results.md, "Stored state" and "POMDP suite").
+# (stored_state), 3-step returns inside each window, the update in phases (128 updates of 64 windows every 256 steps,
+# the target copied once per phase, like the Zoo's tuned DQN CartPole entries) and greedy actions from a Polyak
+# average of the weights: final 496 +- 9 over 5 seeds at 50k steps (442 +- 70 with one-step targets, 446 +- 78 with
+# zero-state windows as well, 116 +- 44 with the 0.2.0 defaults; docs/results.md, "3-step returns", "Stored state"
+# and "POMDP suite").
 CartPoleNoVel-v1:
   env_wrapper:
     - sb3_adrqn.wrappers.PrevActionWrapper
@@ -58,10 +60,12 @@ CartPoleNoVel-v1:
   sequence_length: 10
   average_tau: 0.0005
   stored_state: True
+  n_steps: 3
   policy_kwargs: "dict(lstm_hidden_size=64, action_embedding_dim=16)"
 
 # CartPole-v1 with each observation blanked with probability 0.5 (registered by sb3_adrqn). The class defaults as
-# above: final 414 +- 82 over 5 seeds at 50k steps (188 +- 70 with zero-state windows; docs/results.md, "Stored state").
+# above: final 456 +- 39 over 5 seeds at 50k steps (414 +- 82 with one-step targets, 188 +- 70 with zero-state
+# windows as well; docs/results.md, "3-step returns" and "Stored state").
 FlickerCartPole-v1:
   env_wrapper:
     - sb3_adrqn.wrappers.PrevActionWrapper
@@ -80,6 +84,7 @@ FlickerCartPole-v1:
   sequence_length: 10
   average_tau: 0.0005
   stored_state: True
+  n_steps: 3
   policy_kwargs: "dict(lstm_hidden_size=64, action_embedding_dim=16)"
 
 # MinAtar Breakout (pip install minatar) with flicker 0.5: a pixel POMDP that trains on a CPU.
@@ -104,6 +109,7 @@ MinAtar/Breakout-v1:
   sequence_length: 10
   average_tau: 0.0  # as measured (greedy actions from the online network)
   stored_state: False  # as measured (zero-state windows)
+  n_steps: 1  # as measured (one-step targets)
   policy_kwargs: "dict(features_extractor_kwargs=dict(conv_layers=[(16, 3, 1)]), lstm_hidden_size=128, action_embedding_dim=32)"
 
 # The R2D2-style options (all off by default) on flickering Acrobot: double Q, 3-step returns inside each window,

@@ -312,11 +312,22 @@ TASKS: dict[str, Task] = {
 
 #: The class defaults of 0.2.0 where 0.3.0 changed them (the suite's ``*_0.2`` rows keep measuring them).
 DEFAULTS_0_2: dict[str, Any] = dict(
-    batch_size=32, train_freq=4, gradient_steps=1, target_update_interval=500, average_tau=0.0, stored_state=False
+    batch_size=32,
+    train_freq=4,
+    gradient_steps=1,
+    target_update_interval=500,
+    average_tau=0.0,
+    stored_state=False,
+    n_steps=1,
 )
 #: Windows unrolled from a zero state, the paper's and the class default until stored state replaced it: the entries
 #: measured before keep it, so that their records stay what they rerun.
 ZERO_STATE: dict[str, Any] = dict(stored_state=False)
+#: One-step targets, the class default until 3-step returns replaced it: every sb3_adrqn entry measured before keeps
+#: them (:func:`_one_step`), so that its records stay what it reruns.
+ONE_STEP: dict[str, Any] = dict(n_steps=1)
+#: The entries that measure the class defaults of today (3-step returns), and the ones that set ``n_steps`` themselves.
+CURRENT_DEFAULTS = ("adrqn", "drqn", "ddrqn")
 
 
 @dataclass(frozen=True)
@@ -415,8 +426,19 @@ ADRQN_EPISODES = replace(ADRQN_DEFAULTS, tasks=("TMaze-v0",)).variant(
     **ZERO_STATE,
 )
 
+
+def _one_step(algo: Algo) -> Algo:
+    """
+    ``algo`` with one-step targets (``ONE_STEP``) when it is an sb3_adrqn entry measured before 3-step returns became
+    the class default: all but ``CURRENT_DEFAULTS`` and those that choose ``n_steps`` themselves.
+    """
+    if algo.model_class is None or algo.name in CURRENT_DEFAULTS or "n_steps" in algo.kwargs:
+        return algo
+    return replace(algo, description=f"{algo.description}; one-step targets (`n_steps=1`)", kwargs={**algo.kwargs, **ONE_STEP})
+
+
 ALGOS: dict[str, Algo] = {
-    algo.name: algo
+    algo.name: _one_step(algo)
     for algo in (
         ADRQN_DEFAULTS,
         ADRQN_DEFAULTS.variant(
@@ -466,10 +488,10 @@ ALGOS: dict[str, Algo] = {
             stored_state=True,
         ),
         ADRQN_DEFAULTS.variant(
-            "adrqn_n3",
-            "sb3_adrqn `ADRQN`, library defaults (stored state) plus 3-step returns inside each window (`n_steps=3`), "
-            "previous action through `PrevActionWrapper`",
-            n_steps=3,
+            "adrqn_n1",
+            "sb3_adrqn `ADRQN`, library defaults but one-step targets (`n_steps=1`: the class default until 3-step "
+            "returns; stored state), previous action through `PrevActionWrapper`",
+            n_steps=1,
         ),
         replace(ADRQN_DEFAULTS, tasks=("TMaze-v0",)).variant(
             "adrqn_munchausen",
@@ -539,9 +561,9 @@ ALGOS: dict[str, Algo] = {
             burn_in=10,
         ),
         DRQN_DEFAULTS.variant(
-            "drqn_n3",
-            "sb3_adrqn `DRQN`, library defaults (stored state) plus 3-step returns (`n_steps=3`, as `adrqn_n3`)",
-            n_steps=3,
+            "drqn_n1",
+            "sb3_adrqn `DRQN`, library defaults but one-step targets (`n_steps=1`, as `adrqn_n1`)",
+            n_steps=1,
         ),
         DRQN_DEFAULTS.with_layer_norm().with_zero_state(),
         Algo(
@@ -552,10 +574,10 @@ ALGOS: dict[str, Algo] = {
         ),
         DDRQN_DEFAULTS,
         DDRQN_DEFAULTS.variant(
-            "ddrqn_n3",
-            "sb3_adrqn `DDRQN`, library defaults plus 3-step returns (`n_steps=3`, as `adrqn_n3`), previous action "
+            "ddrqn_n1",
+            "sb3_adrqn `DDRQN`, library defaults but one-step targets (`n_steps=1`, as `adrqn_n1`), previous action "
             "through `PrevActionWrapper`",
-            n_steps=3,
+            n_steps=1,
         ),
         replace(
             DDRQN_DEFAULTS.with_layer_norm(),
@@ -589,7 +611,9 @@ IMPROVEMENT_PAIRS = (
     ("adrqn", "rppo_zoo"),
     ("adrqn", "adrqn_0.2"),
     ("adrqn_dq", "adrqn"),
-    ("adrqn_n3", "adrqn"),
+    ("adrqn", "adrqn_n1"),
+    ("drqn", "drqn_n1"),
+    ("ddrqn", "ddrqn_n1"),
     ("adrqn_munchausen", "adrqn"),
     ("adrqn_ln", "adrqn"),
     ("drqn_ln", "drqn"),

@@ -1,3 +1,4 @@
+import inspect
 import json
 import zipfile
 
@@ -14,6 +15,7 @@ from stable_baselines3.common.save_util import save_to_pkl
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_adrqn import ADRQN, DDRQN, DRQN, paper_hyperparameters
+from sb3_adrqn.adrqn.adrqn import LEGACY_DEFAULTS
 from sb3_adrqn.common.buffers import RecurrentSequenceReplayBuffer
 from sb3_adrqn.envs import make_flicker_env
 from sb3_adrqn.wrappers import FlickerObservation, PrevActionWrapper
@@ -207,10 +209,34 @@ def test_class_defaults_serve_small_pomdps():
     assert (model.policy.lstm_hidden_size, model.policy.action_embedding_dim) == (64, 16)
     assert model.learning_rate == 1e-3 and model.buffer_size == 50_000 and model.learning_starts == 1_000
     # Updates in phases: 128 gradient steps on 64 windows every 256 steps, against a target copied once per phase.
-    assert model.tau == 1.0 and model.target_update_interval == 256 and not model.double_q and model.n_steps == 1
+    assert model.tau == 1.0 and model.target_update_interval == 256 and not model.double_q and model.n_steps == 3
     assert model.train_freq.frequency == 256 and model.gradient_steps == 128 and model.batch_size == 64
     assert model.exploration_fraction == 0.2 and model.exploration_final_eps == 0.02
     assert model.average_tau == 0.0005 and not model.munchausen
+
+
+@pytest.mark.parametrize("name", sorted(LEGACY_DEFAULTS))
+def test_a_file_without_an_attribute_whose_default_changed_loads_with_its_old_value(tmp_path, name):
+    old_value = LEGACY_DEFAULTS[name]
+    model = ADRQN("MlpLstmPolicy", make_flicker_env("CartPole-v1"), policy_kwargs=SMALL, **{name: old_value})
+    model.save(tmp_path / "new.zip")
+    with zipfile.ZipFile(tmp_path / "new.zip") as src, zipfile.ZipFile(tmp_path / "old.zip", "w") as dst:
+        for item in src.infolist():
+            content = src.read(item)
+            if item.filename == "data":
+                data = json.loads(content)
+                del data[name]  # as a file saved before the attribute existed
+                content = json.dumps(data).encode()
+            dst.writestr(item, content)
+    assert getattr(ADRQN("MlpLstmPolicy", make_flicker_env("CartPole-v1")), name) != old_value  # the default moved on
+    assert getattr(ADRQN.load(tmp_path / "old.zip"), name) == old_value
+    saved_default = ADRQN("MlpLstmPolicy", make_flicker_env("CartPole-v1"), policy_kwargs=SMALL)
+    saved_default.save(tmp_path / "default.zip")  # a file that holds the attribute keeps its own
+    assert getattr(ADRQN.load(tmp_path / "default.zip"), name) == model_default(name)
+
+
+def model_default(name):
+    return inspect.signature(ADRQN).parameters[name].default
 
 
 def test_load_into_env_with_other_spaces(tmp_path):

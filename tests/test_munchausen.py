@@ -21,7 +21,9 @@ def trained_model(**kwargs) -> ADRQN:
 
 @pytest.mark.parametrize("value_rescaling", [False, True])
 def test_munchausen_target_by_hand(value_rescaling):
-    model = trained_model(munchausen=True, value_rescaling=value_rescaling, entropy_tau=0.5, munchausen_alpha=0.9)
+    model = trained_model(  # the one-step formula by hand (the n-step sums are n_step_targets', tested on their own)
+        munchausen=True, value_rescaling=value_rescaling, entropy_tau=0.5, munchausen_alpha=0.9, n_steps=1
+    )
     batch = model.replay_buffer.sample(8)
     with th.no_grad():
         target = model._td_target(batch, model.q_net.q_values_batch(batch))

@@ -397,6 +397,24 @@ def test_algo_settings_name_the_class_its_defaults_and_the_entry():
     json.dumps(suite.run_config("TMaze-v0", "adrqn", 0))  # plain JSON, as done.json holds it
 
 
+def test_entries_measured_before_three_step_returns_keep_one_step_targets():
+    # A class default that moves on must not change what an entry's committed records measured.
+    for name, algo in suite.ALGOS.items():
+        if algo.model_class is None:
+            assert "n_steps" not in algo.kwargs
+        elif name in suite.CURRENT_DEFAULTS:
+            assert "n_steps" not in algo.kwargs  # today's class default
+        else:
+            assert algo.kwargs["n_steps"] in (1, 3), name
+    assert suite.ALGOS["adrqn_zero_state"].kwargs == {"stored_state": False, "n_steps": 1}
+    assert suite.ALGOS["adrqn_n1"].kwargs == {"n_steps": 1} and "n_steps=1" in suite.ALGOS["adrqn_n1"].description
+    assert "one-step targets" in suite.ALGOS["adrqn_dq"].description
+    assert suite.DEFAULTS_0_2["n_steps"] == 1
+    # The settings a run records (and a rerun compares) name both, so the runs made before are redone, not reused.
+    assert suite.algo_settings("adrqn")["defaults"]["n_steps"] == 3
+    assert suite.algo_settings("adrqn_n1")["kwargs"] == {"n_steps": 1}
+
+
 def test_every_algorithm_has_a_colour_of_its_own():
     colours = [suite.algo_color(algo) for algo in suite.ALGOS]
     assert len(suite.ALGOS) > 20  # more than tab10 and tab20 have: they once shared their last colours

@@ -118,9 +118,9 @@ def _default_extractor_class(policy_class: type[BasePolicy]) -> type | None:
 
 
 #: Attributes whose class default changed after models were saved without them: loading a file that lacks one gives
-#: it the value it behaved with (0.3.0 made ``average_tau=0.0005`` and ``stored_state=True`` the defaults; a file
-#: without them keeps no average and zero-state windows).
-LEGACY_DEFAULTS: dict[str, Any] = {"average_tau": 0.0, "stored_state": False}
+#: it the value it behaved with (0.3.0 made ``average_tau=0.0005``, ``stored_state=True`` and ``n_steps=3`` the
+#: defaults; a file without them keeps no average, zero-state windows and one-step targets).
+LEGACY_DEFAULTS: dict[str, Any] = {"average_tau": 0.0, "stored_state": False, "n_steps": 1}
 
 
 class ADRQN(DQN):
@@ -179,8 +179,10 @@ class ADRQN(DQN):
         steps of an episode included: burn-in steps before the episode start are skipped (the state starts from zero
         there). 0 (default) is the paper's zero-state start.
     :param n_steps: n-step returns computed inside each window: ``Σ_k γ^k r_{t+k}`` over up to ``n_steps`` real steps
-        of the window (fewer at its end), then ``γ^m`` times the target value unless the episode terminated. 1
-        (default) is the paper's one-step target.
+        of the window (fewer at its end), then ``γ^m`` times the target value unless the episode terminated. 3 by
+        default: on top of the stored state it lifted flickering CartPole from 413.9 to 456.2 and CartPoleNoVel from
+        441.6 to 495.7 over 5 seeds (docs/results.md, "3-step returns"). 1 is the paper's one-step target
+        (:func:`paper_hyperparameters`).
     :param stored_state: R2D2's stored state: keep the acting-time LSTM state of every step in the buffer and start
         each training window from it instead of zeros (R2D2 adds a ``burn_in``). On by default: on flickering CartPole
         it lifted the final score from 188.2 to 413.9 over 5 seeds (CartPoleNoVel: 446.1 and 441.6), at no extra
@@ -264,7 +266,7 @@ class ADRQN(DQN):
         double_q: bool = False,
         value_rescaling: bool = True,
         burn_in: int = 0,
-        n_steps: int = 1,
+        n_steps: int = 3,
         stored_state: bool = True,
         prioritized: bool = False,
         priority_alpha: float = 0.6,

@@ -18,6 +18,7 @@ VECTOR_DEFAULTS: dict[str, Any] = dict(
     exploration_final_eps=0.02,
     average_tau=0.0005,
     stored_state=True,
+    n_steps=3,
     policy_kwargs=dict(lstm_hidden_size=64, action_embedding_dim=16),
 )
 #: Defaults for MinAtar (10×10 frames): one 3×3 convolution, a 128-unit LSTM.
@@ -33,6 +34,7 @@ MINATAR_DEFAULTS: dict[str, Any] = dict(
     exploration_final_eps=0.02,
     average_tau=0.0,  # greedy actions from the online network, as these defaults were measured (before 0.3.0)
     stored_state=False,  # zero-state windows, as measured
+    n_steps=1,  # one-step targets, as measured
     policy_kwargs=dict(
         features_extractor_kwargs=dict(conv_layers=[(16, 3, 1)]), lstm_hidden_size=128, action_embedding_dim=32
     ),
@@ -50,6 +52,7 @@ ATARI_DEFAULTS: dict[str, Any] = dict(
     exploration_final_eps=0.1,
     average_tau=0.0,  # greedy actions from the online network, as these defaults were measured (before 0.3.0)
     stored_state=False,  # zero-state windows, as measured
+    n_steps=1,  # one-step targets, as measured
     policy_kwargs=dict(lstm_hidden_size=512, action_embedding_dim=512),
 )
 
