@@ -326,7 +326,7 @@ ZERO_STATE: dict[str, Any] = dict(stored_state=False)
 #: One-step targets, the class default until 3-step returns replaced it: every sb3_adrqn entry measured before keeps
 #: them (:func:`_one_step`), so that its records stay what it reruns.
 ONE_STEP: dict[str, Any] = dict(n_steps=1)
-#: The entries that measure the class defaults of today (3-step returns), and the ones that set ``n_steps`` themselves.
+#: The entries that measure today's class defaults (3-step returns): :func:`_one_step` leaves them as they are.
 CURRENT_DEFAULTS = ("adrqn", "drqn", "ddrqn")
 
 

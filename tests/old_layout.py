@@ -1,4 +1,7 @@
-"""Buffers as earlier versions saved them, for the tests that load those."""
+"""Buffers and model files as earlier versions saved them, for the tests that load those."""
+
+import json
+import zipfile
 
 from sb3_adrqn.common.buffers import RecurrentSequenceReplayBuffer
 
@@ -15,3 +18,16 @@ def to_version_1_layout(buffer: RecurrentSequenceReplayBuffer, burn_in: bool = T
     if not burn_in:
         del attributes["burn_in"]
     return buffer
+
+
+def without_saved_attribute(path, name: str, out) -> None:
+    """A copy of a model file as an earlier version wrote it: ``name`` missing from its saved attributes."""
+    with zipfile.ZipFile(path) as src, zipfile.ZipFile(out, "w") as dst:
+        for item in src.infolist():
+            content = src.read(item.filename)
+            if item.filename == "data":
+                data = json.loads(content)
+                assert name in data
+                del data[name]
+                content = json.dumps(data).encode()
+            dst.writestr(item, content)

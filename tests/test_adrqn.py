@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch as th
 from envs import CueMemoryEnv, TinyImageEnv
-from old_layout import to_version_1_layout
+from old_layout import to_version_1_layout, without_saved_attribute
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.logger import configure
@@ -220,15 +220,8 @@ def test_a_file_without_an_attribute_whose_default_changed_loads_with_its_old_va
     old_value = LEGACY_DEFAULTS[name]
     model = ADRQN("MlpLstmPolicy", make_flicker_env("CartPole-v1"), policy_kwargs=SMALL, **{name: old_value})
     model.save(tmp_path / "new.zip")
-    with zipfile.ZipFile(tmp_path / "new.zip") as src, zipfile.ZipFile(tmp_path / "old.zip", "w") as dst:
-        for item in src.infolist():
-            content = src.read(item)
-            if item.filename == "data":
-                data = json.loads(content)
-                del data[name]  # as a file saved before the attribute existed
-                content = json.dumps(data).encode()
-            dst.writestr(item, content)
-    assert getattr(ADRQN("MlpLstmPolicy", make_flicker_env("CartPole-v1")), name) != old_value  # the default moved on
+    without_saved_attribute(tmp_path / "new.zip", name, tmp_path / "old.zip")  # saved before the attribute existed
+    assert model_default(name) != old_value  # the default moved on
     assert getattr(ADRQN.load(tmp_path / "old.zip"), name) == old_value
     saved_default = ADRQN("MlpLstmPolicy", make_flicker_env("CartPole-v1"), policy_kwargs=SMALL)
     saved_default.save(tmp_path / "default.zip")  # a file that holds the attribute keeps its own

@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 import torch as th
+from old_layout import without_saved_attribute
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 
@@ -172,22 +173,6 @@ def test_bad_average_settings_are_named():
 def test_the_class_default_averages():
     agent = ADRQN("MlpLstmPolicy", make_env(), seed=0)
     assert agent.average_tau == 0.0005 and agent.policy.q_net_average is not None
-
-
-def without_saved_attribute(path, name: str, out):
-    """A copy of a model file as an earlier version wrote it: ``name`` missing from its saved attributes."""
-    import json
-    import zipfile
-
-    with zipfile.ZipFile(path) as src, zipfile.ZipFile(out, "w") as dst:
-        for item in src.infolist():
-            content = src.read(item.filename)
-            if item.filename == "data":
-                data = json.loads(content)
-                assert name in data
-                del data[name]
-                content = json.dumps(data).encode()
-            dst.writestr(item, content)
 
 
 def test_files_saved_before_average_tau_existed_load_without_an_average(tmp_path):
