@@ -437,6 +437,25 @@ def _one_step(algo: Algo) -> Algo:
     return replace(algo, description=f"{algo.description}; one-step targets (`n_steps=1`)", kwargs={**algo.kwargs, **ONE_STEP})
 
 
+#: Entries defined since 3-step returns became the class default: they measure on top of today's defaults, as they
+#: are (not through :func:`_one_step`).
+SINCE_THREE_STEP: tuple[Algo, ...] = (
+    replace(ADRQN_DEFAULTS, tasks=("TMaze-v0",)).variant(
+        "adrqn_munchausen",
+        "sb3_adrqn `ADRQN`, library defaults plus Munchausen targets (`munchausen=True`: the scaled log-policy "
+        "bonus, which widens action gaps): in the T-maze's corridor forward gains only the step penalty (0.01) over "
+        "a no-op, a gap that the Q-values' noise swamps",
+        munchausen=True,
+    ),
+    ADRQN_DEFAULTS.variant(
+        "adrqn_b128",
+        "sb3_adrqn `ADRQN`, library defaults but 64 updates on batches of 128 windows per phase (`batch_size=128, "
+        "gradient_steps=64`: the same windows per env step as the defaults' 128 updates of 64, in half the updates), "
+        "previous action through `PrevActionWrapper`",
+        batch_size=128,
+        gradient_steps=64,
+    ),
+)
 ALGOS: dict[str, Algo] = {
     algo.name: _one_step(algo)
     for algo in (
@@ -492,13 +511,6 @@ ALGOS: dict[str, Algo] = {
             "sb3_adrqn `ADRQN`, library defaults but one-step targets (`n_steps=1`: the class default until 3-step "
             "returns; stored state), previous action through `PrevActionWrapper`",
             n_steps=1,
-        ),
-        replace(ADRQN_DEFAULTS, tasks=("TMaze-v0",)).variant(
-            "adrqn_munchausen",
-            "sb3_adrqn `ADRQN`, library defaults (stored state) plus Munchausen targets (`munchausen=True`: the "
-            "scaled log-policy bonus, which widens action gaps): in the T-maze's corridor forward gains only the "
-            "step penalty (0.01) over a no-op, a gap that the Q-values' noise swamps",
-            munchausen=True,
         ),
         ADRQN_DEFAULTS.variant(
             "adrqn_stored_state_ln",
@@ -602,7 +614,7 @@ ALGOS: dict[str, Algo] = {
         Algo("dqn", "SB3 `DQN`, library defaults, no frame stack (memoryless)"),
         Algo("dqn_stack4", "SB3 `DQN`, library defaults, `VecFrameStack(n_stack=4)`", frame_stack=4),
     )
-}
+} | {algo.name: algo for algo in SINCE_THREE_STEP}
 #: Pairs ``(X, Y)`` whose probability of improvement P(X > Y) the report gives.
 IMPROVEMENT_PAIRS = (
     ("adrqn", "drqn"),

@@ -402,7 +402,7 @@ def test_entries_measured_before_three_step_returns_keep_one_step_targets():
     for name, algo in suite.ALGOS.items():
         if algo.model_class is None:
             assert "n_steps" not in algo.kwargs
-        elif name in suite.CURRENT_DEFAULTS:
+        elif name in suite.CURRENT_DEFAULTS or algo in suite.SINCE_THREE_STEP:
             assert "n_steps" not in algo.kwargs  # today's class default
         else:
             assert algo.kwargs["n_steps"] in (1, 3), name
@@ -410,6 +410,9 @@ def test_entries_measured_before_three_step_returns_keep_one_step_targets():
     assert suite.ALGOS["adrqn_n1"].kwargs == {"n_steps": 1} and "n_steps=1" in suite.ALGOS["adrqn_n1"].description
     assert "one-step targets" in suite.ALGOS["adrqn_dq"].description
     assert suite.DEFAULTS_0_2["n_steps"] == 1
+    # Entries defined since then measure on top of today's defaults (adrqn_munchausen once got one-step targets).
+    assert suite.ALGOS["adrqn_munchausen"].kwargs == {"munchausen": True}
+    assert "one-step" not in suite.ALGOS["adrqn_munchausen"].description
     # The settings a run records (and a rerun compares) name both, so the runs made before are redone, not reused.
     assert suite.algo_settings("adrqn")["defaults"]["n_steps"] == 3
     assert suite.algo_settings("adrqn_n1")["kwargs"] == {"n_steps": 1}
