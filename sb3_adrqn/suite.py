@@ -455,6 +455,19 @@ SINCE_THREE_STEP: tuple[Algo, ...] = (
         batch_size=128,
         gradient_steps=64,
     ),
+    DRQN_DEFAULTS.variant(
+        "drqn_b128",
+        "sb3_adrqn `DRQN`, library defaults but 64 updates on batches of 128 windows per phase (as `adrqn_b128`)",
+        batch_size=128,
+        gradient_steps=64,
+    ),
+    DDRQN_DEFAULTS.variant(
+        "ddrqn_b128",
+        "sb3_adrqn `DDRQN`, library defaults but 64 updates on batches of 128 windows per phase (as `adrqn_b128`), "
+        "previous action through `PrevActionWrapper`",
+        batch_size=128,
+        gradient_steps=64,
+    ),
 )
 ALGOS: dict[str, Algo] = {
     algo.name: _one_step(algo)

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import torch as th
 from envs import CueMemoryEnv, TinyImageEnv
+from gymnasium import spaces
 from old_layout import to_version_1_layout, without_saved_attribute
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
@@ -64,7 +65,27 @@ def test_drqn_runs_on_a_plain_env():
 def test_action_variants_refuse_an_env_without_prev_action():
     for algo in (ADRQN, DDRQN):
         with pytest.raises(ValueError, match="PrevActionWrapper"):
-            algo("MlpLstmPolicy", "CartPole-v1")
+            algo("MlpLstmPolicy", gym.make("CartPole-v1"))
+        with pytest.raises(ValueError, match="PrevActionWrapper"):
+            algo("MlpLstmPolicy", make_vec_env("CartPole-v1", n_envs=1))
+
+
+@pytest.mark.parametrize("algo", [ADRQN, DDRQN, DRQN])
+def test_an_env_id_is_made_with_the_previous_action_it_needs(algo):
+    # As SB3's DQN("MlpPolicy", "CartPole-v1"): the model makes the env from its id, and adds what its network reads.
+    model = algo("MlpLstmPolicy", "FlickerCartPole-v1", policy_kwargs=SMALL, **FAST)
+    has_prev_action = isinstance(model.observation_space, spaces.Dict) and "prev_action" in model.observation_space.spaces
+    assert has_prev_action == (algo is not DRQN)  # DRQN reads observations only: its env is left as made
+    model.learn(300)
+    env = model.get_env()
+    obs = env.reset()
+    actions, state = model.predict(obs, state=None, episode_start=np.ones(1, dtype=bool), deterministic=True)
+    assert actions.shape == (1,) and state is not None
+    mean, _ = evaluate_policy(model, env, n_eval_episodes=2)
+    assert mean > 0
+    # An env that already has the previous action is not wrapped twice.
+    wrapped = ADRQN("MlpLstmPolicy", make_vec_env("CartPole-v1", n_envs=1, wrapper_class=PrevActionWrapper), **FAST)
+    assert set(wrapped.observation_space.spaces) == {"obs", "prev_action"}
 
 
 @pytest.mark.parametrize("env_id", ["Pendulum-v1", "MountainCarContinuous-v0"])

@@ -46,6 +46,7 @@ from sb3_adrqn.common.buffers import (
 )
 from sb3_adrqn.common.interrupts import deferred_sigint, handling_sigint
 from sb3_adrqn.common.type_aliases import RNNStates, SequenceBatch
+from sb3_adrqn.common.wrappers import PREV_ACTION_KEY, PrevActionWrapper
 
 SelfADRQN = TypeVar("SelfADRQN", bound="ADRQN")
 
@@ -123,6 +124,11 @@ def _default_extractor_class(policy_class: type[BasePolicy]) -> type | None:
 LEGACY_DEFAULTS: dict[str, Any] = {"average_tau": 0.0, "stored_state": False, "n_steps": 1}
 
 
+def _has_prev_action(space: spaces.Space) -> bool:
+    """Whether an observation space already carries the previous action (a ``Dict`` with ``PREV_ACTION_KEY``)."""
+    return isinstance(space, spaces.Dict) and PREV_ACTION_KEY in space.spaces
+
+
 class ADRQN(DQN):
     """
     Action-specific Deep Recurrent Q-Network (ADRQN).
@@ -143,7 +149,9 @@ class ADRQN(DQN):
 
     :param policy: The policy model to use (``MlpLstmPolicy``, ``CnnLstmPolicy``, ``MultiInputLstmPolicy``)
     :param env: The environment to learn from (if registered in Gym, can be str). Action-using variants need the
-        previous action in the observation: wrap the env with :class:`~sb3_adrqn.wrappers.PrevActionWrapper`.
+        previous action in the observation: wrap the env with :class:`~sb3_adrqn.wrappers.PrevActionWrapper`. An env
+        given by its id is made here and wrapped so (``ADRQN("MlpLstmPolicy", "FlickerCartPole-v1")``); an env object
+        without the previous action is refused with a ``ValueError`` that names the wrapper.
     :param learning_rate: The learning rate, it can be a function of the current progress remaining (from 1 to 0)
     :param buffer_size: Size of the replay buffer, in transitions (400k in the paper, 50k by default); each env's share
         must hold a training window and its next observation: ``buffer_size // n_envs >= burn_in + sequence_length + 1``
@@ -285,9 +293,15 @@ class ADRQN(DQN):
         _init_setup_model: bool = True,
     ) -> None:
         if env is not None:
+            made_from_id = isinstance(env, str)
             env = maybe_make_env(env, verbose)
             if not isinstance(env.action_space, spaces.Discrete):
                 raise ValueError(f"{type(self).__name__} only supports Discrete action spaces, got {env.action_space}")
+            wanted = (policy_kwargs or {}).get("action_input", self.default_action_input)
+            if made_from_id and wanted != "none" and not _has_prev_action(env.observation_space):
+                # An env made here from its id, as SB3 makes it: add the previous action this variant feeds (the
+                # user holds no copy of this env whose observations could lack it).
+                env = PrevActionWrapper(env)
         if loss not in LOSSES:
             raise ValueError(f"loss must be one of {LOSSES}, got {loss!r}")
         buffer_size = check_integer("buffer_size", buffer_size, 1)
