@@ -12,6 +12,7 @@ from functools import partial
 from pathlib import Path
 from typing import Any, ClassVar, Literal, TypeVar, cast
 
+import gymnasium as gym
 import numpy as np
 import torch as th
 from gymnasium import spaces
@@ -298,7 +299,7 @@ class ADRQN(DQN):
             if not isinstance(env.action_space, spaces.Discrete):
                 raise ValueError(f"{type(self).__name__} only supports Discrete action spaces, got {env.action_space}")
             wanted = (policy_kwargs or {}).get("action_input", self.default_action_input)
-            if made_from_id and wanted != "none" and not _has_prev_action(env.observation_space):
+            if made_from_id and isinstance(env, gym.Env) and wanted != "none" and not _has_prev_action(env.observation_space):
                 # An env made here from its id, as SB3 makes it: add the previous action this variant feeds (the
                 # user holds no copy of this env whose observations could lack it).
                 env = PrevActionWrapper(env)
