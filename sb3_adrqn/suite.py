@@ -447,6 +447,14 @@ SINCE_THREE_STEP: tuple[Algo, ...] = (
         "a no-op, a gap that the Q-values' noise swamps",
         munchausen=True,
     ),
+    replace(ADRQN_DEFAULTS, tasks=("TMaze-v0",)).variant(
+        "adrqn_seq32",
+        "sb3_adrqn `ADRQN`, library defaults (3-step returns, stored state) but training windows of 32 steps "
+        "(`sequence_length=32`), longer than the T-maze's 20-step corridor: a window that starts at an episode's first "
+        "step holds the cue and the junction, with gradients between them (`adrqn_window32` measured this with "
+        "one-step targets and zero-state windows)",
+        sequence_length=32,
+    ),
     ADRQN_DEFAULTS.variant(
         "adrqn_b128",
         "sb3_adrqn `ADRQN`, library defaults but 64 updates on batches of 128 windows per phase (`batch_size=128, "
@@ -640,6 +648,7 @@ IMPROVEMENT_PAIRS = (
     ("drqn", "drqn_n1"),
     ("ddrqn", "ddrqn_n1"),
     ("adrqn_munchausen", "adrqn"),
+    ("adrqn_seq32", "adrqn"),
     ("adrqn_ln", "adrqn"),
     ("drqn_ln", "drqn"),
     ("ddrqn", "ddrqn_noln"),
