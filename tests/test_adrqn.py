@@ -83,7 +83,9 @@ def test_an_env_id_is_made_with_the_previous_action_it_needs(algo):
     assert actions.shape == (1,) and state is not None
     mean, _ = evaluate_policy(model, env, n_eval_episodes=2)
     assert mean > 0
-    # An env that already has the previous action is not wrapped twice.
+
+
+def test_an_env_that_has_the_previous_action_is_not_wrapped_twice():
     wrapped = ADRQN("MlpLstmPolicy", make_vec_env("CartPole-v1", n_envs=1, wrapper_class=PrevActionWrapper), **FAST)
     assert set(wrapped.observation_space.spaces) == {"obs", "prev_action"}
 

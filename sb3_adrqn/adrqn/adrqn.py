@@ -46,8 +46,9 @@ from sb3_adrqn.common.buffers import (
     upgrade_saved_attributes,
 )
 from sb3_adrqn.common.interrupts import deferred_sigint, handling_sigint
+from sb3_adrqn.common.torch_layers import split_observation_space
 from sb3_adrqn.common.type_aliases import RNNStates, SequenceBatch
-from sb3_adrqn.common.wrappers import PREV_ACTION_KEY, PrevActionWrapper
+from sb3_adrqn.common.wrappers import PrevActionWrapper
 
 SelfADRQN = TypeVar("SelfADRQN", bound="ADRQN")
 
@@ -123,11 +124,6 @@ def _default_extractor_class(policy_class: type[BasePolicy]) -> type | None:
 #: it the value it behaved with (0.3.0 made ``average_tau=0.0005``, ``stored_state=True`` and ``n_steps=3`` the
 #: defaults; a file without them keeps no average, zero-state windows and one-step targets).
 LEGACY_DEFAULTS: dict[str, Any] = {"average_tau": 0.0, "stored_state": False, "n_steps": 1}
-
-
-def _has_prev_action(space: spaces.Space) -> bool:
-    """Whether an observation space already carries the previous action (a ``Dict`` with ``PREV_ACTION_KEY``)."""
-    return isinstance(space, spaces.Dict) and PREV_ACTION_KEY in space.spaces
 
 
 class ADRQN(DQN):
@@ -299,7 +295,8 @@ class ADRQN(DQN):
             if not isinstance(env.action_space, spaces.Discrete):
                 raise ValueError(f"{type(self).__name__} only supports Discrete action spaces, got {env.action_space}")
             wanted = (policy_kwargs or {}).get("action_input", self.default_action_input)
-            if made_from_id and isinstance(env, gym.Env) and wanted != "none" and not _has_prev_action(env.observation_space):
+            lacks = made_from_id and wanted != "none" and split_observation_space(env.observation_space)[1] is None
+            if lacks and isinstance(env, gym.Env):
                 # An env made here from its id, as SB3 makes it: add the previous action this variant feeds (the
                 # user holds no copy of this env whose observations could lack it).
                 env = PrevActionWrapper(env)
