@@ -440,7 +440,7 @@ def _one_step(algo: Algo) -> Algo:
 #: Entries defined since 3-step returns became the class default: they measure on top of today's defaults, as they
 #: are (not through :func:`_one_step`).
 SINCE_THREE_STEP: tuple[Algo, ...] = (
-    replace(ADRQN_DEFAULTS, tasks=("TMaze-v0",)).variant(
+    ADRQN_DEFAULTS.variant(
         "adrqn_munchausen",
         "sb3_adrqn `ADRQN`, library defaults plus Munchausen targets (`munchausen=True`: the scaled log-policy "
         "bonus, which widens action gaps): in the T-maze's corridor forward gains only the step penalty (0.01) over "
@@ -454,6 +454,20 @@ SINCE_THREE_STEP: tuple[Algo, ...] = (
         "step holds the cue and the junction, with gradients between them (`adrqn_window32` measured this with "
         "one-step targets and zero-state windows)",
         sequence_length=32,
+    ),
+    ADRQN_DEFAULTS.variant(
+        "adrqn_chrono",
+        "sb3_adrqn `ADRQN`, library defaults plus chrono initialisation of the LSTM gate biases for memories of up to "
+        "100 steps (`policy_kwargs=dict(chrono_init=100)`, Tallec & Ollivier 2018): forget-gate biases log U(1, 99), "
+        "input-gate biases their negatives, so that at initialisation the cells keep the cue over the corridor "
+        "instead of halving it every step",
+        policy_kwargs={"chrono_init": 100},
+    ),
+    ADRQN_DEFAULTS.variant(
+        "adrqn_no_rescaling",
+        "sb3_adrqn `ADRQN`, library defaults but without value rescaling (`value_rescaling=False`): R2D2's h "
+        "compresses values near 1 by about 3x, and with them the T-maze's action gaps of about 0.02",
+        value_rescaling=False,
     ),
     ADRQN_DEFAULTS.variant(
         "adrqn_b128",

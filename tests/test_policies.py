@@ -344,3 +344,53 @@ def test_blank_frame_shortcut_edge_cases():
     assert grad[1].any()
     flat = PaperCNN(spaces.Box(0, 255, (1, 4, 4), dtype=np.uint8), conv_layers=[])  # no convolutions at all
     assert flat(th.zeros(2, 1, 4, 4)).shape == (2, 16)
+
+
+@pytest.mark.parametrize("action_input", ["coupled", "decoupled"])
+@pytest.mark.parametrize("layers", [1, 2])
+def test_chrono_init_sets_the_gate_biases_of_every_lstm(action_input, layers):
+    policy = make_policy(action_input, chrono_init=50, n_lstm_layers=layers)
+    for net in (policy.q_net, policy.q_net_target):
+        for lstm in net._lstms():
+            hidden = lstm.hidden_size
+            for layer in range(layers):
+                bias_ih, bias_hh = getattr(lstm, f"bias_ih_l{layer}"), getattr(lstm, f"bias_hh_l{layer}")
+                forget = bias_ih[hidden : 2 * hidden]
+                assert th.all(forget >= 0.0) and th.all(forget <= np.log(49.0) + 1e-6)
+                assert forget.std() > 0  # drawn, not one value
+                th.testing.assert_close(bias_ih[:hidden], -forget)
+                assert th.all(bias_hh[: 2 * hidden] == 0.0)
+                # The cell and output gates keep PyTorch's initialisation.
+                assert bias_ih[2 * hidden :].abs().max() <= 1 / np.sqrt(hidden)
+    # A cell at initialisation keeps most of its content over 20 zero-input steps (PyTorch's loses nearly all of it).
+    plain = make_policy(action_input, n_lstm_layers=layers)
+    for p, kept in ((policy, 0.3), (plain, None)):
+        forget_gate = th.sigmoid(p.q_net.lstm.bias_ih_l0[16:32] + p.q_net.lstm.bias_hh_l0[16:32])
+        if kept is None:
+            assert (forget_gate**20).mean() < 1e-3
+        else:
+            assert (forget_gate**20).mean() > kept
+    th.testing.assert_close(policy.q_net.lstm.bias_ih_l0, policy.q_net_target.lstm.bias_ih_l0)
+
+
+def test_chrono_init_is_kept_by_save_and_load(tmp_path):
+    from sb3_adrqn import ADRQN
+
+    env = PrevActionWrapper(gym.make("CartPole-v1"))
+    model = ADRQN("MlpLstmPolicy", env, policy_kwargs=dict(chrono_init=40), learning_starts=10_000, seed=0)
+    model.save(tmp_path / "model")
+    loaded = ADRQN.load(tmp_path / "model")
+    assert loaded.policy.chrono_init == 40 and loaded.policy.q_net.chrono_init == 40
+    th.testing.assert_close(loaded.q_net.lstm.bias_ih_l0, model.q_net.lstm.bias_ih_l0)
+    assert make_policy().chrono_init is None
+
+
+@pytest.mark.parametrize("value", [0, 2, 2.5, "100", True])
+def test_chrono_init_rejects_what_is_not_a_memory_length(value):
+    with pytest.raises(ValueError, match="chrono_init must be None or an integer >= 3"):
+        make_policy(chrono_init=value)
+
+
+def test_chrono_init_needs_lstm_biases():
+    with pytest.raises(ValueError, match="chrono_init needs LSTM biases"):
+        make_policy(chrono_init=10, lstm_kwargs=dict(bias=False))

@@ -114,6 +114,8 @@ class RecurrentQNetwork(BaseModel):
     :param layer_norm: Normalise the LSTM output (``nn.LayerNorm``, with its affine weights) before the Q head, the
         layer normalisation that stabilises TD learning in Gallici et al. (2024, *Simplifying Deep Temporal
         Difference Learning*); part of :attr:`q_net` (the head), so the acting cache and the states are unchanged.
+    :param chrono_init: Chrono initialisation of the LSTM gate biases (:func:`chrono_init_`) for memories of up to
+        this many steps; ``None``: PyTorch's initialisation.
     """
 
     action_space: spaces.Discrete
@@ -138,10 +140,12 @@ class RecurrentQNetwork(BaseModel):
         dueling: bool = False,
         lstm_kwargs: dict[str, Any] | None = None,
         layer_norm: bool = False,
+        chrono_init: int | None = None,
     ) -> None:
         super().__init__(
             observation_space, action_space, features_extractor=features_extractor, normalize_images=normalize_images
         )
+        self.chrono_init = check_chrono_init(chrono_init)
         self.dueling = dueling
         self.layer_norm = bool(layer_norm)
         self.lstm_hidden_size = lstm_hidden_size = int(lstm_hidden_size)
@@ -161,6 +165,9 @@ class RecurrentQNetwork(BaseModel):
         else:
             self.lstm = nn.LSTM(obs_dim + act_dim, lstm_hidden_size, **lstm_kwargs)
             self.action_lstm = None
+        if self.chrono_init is not None:
+            for lstm in self._lstms():
+                chrono_init_(lstm, self.chrono_init)
         self.state_size = self.lstm_hidden_size + self.action_lstm_hidden_size
         n_actions = int(action_space.n)
         head: nn.Module = (
@@ -440,6 +447,7 @@ class RecurrentQNetwork(BaseModel):
                 dueling=self.dueling,
                 lstm_kwargs=self.lstm_kwargs,
                 layer_norm=self.layer_norm,
+                chrono_init=self.chrono_init,
             )
         )
         return data
@@ -468,6 +476,42 @@ def check_lstm_kwargs(lstm_kwargs: dict[str, Any] | None) -> dict[str, Any]:
     if not 0.0 <= dropout < 1.0:
         raise ValueError(f"lstm_kwargs['dropout'] must be in [0, 1), got {dropout}")
     return lstm_kwargs
+
+
+def check_chrono_init(chrono_init: int | None) -> int | None:
+    """
+    ``chrono_init`` as an ``int``, or ``None``.
+
+    :raises ValueError: unless it is ``None`` or an integer of at least 3 (the biases are drawn from ``log U(1, T - 1)``).
+    """
+    if chrono_init is None:
+        return None
+    if isinstance(chrono_init, bool) or not isinstance(chrono_init, (int, np.integer)) or chrono_init < 3:
+        raise ValueError(f"chrono_init must be None or an integer >= 3 (the longest memory in steps), got {chrono_init!r}")
+    return int(chrono_init)
+
+
+def chrono_init_(lstm: nn.LSTM, max_steps: int) -> None:
+    """
+    Chrono initialisation (Tallec & Ollivier 2018, *Can Recurrent Neural Networks Warp Time?*), in place: each layer's
+    forget-gate bias ``b_f ~ log U(1, max_steps - 1)`` and input-gate bias ``b_i = -b_f`` (in ``bias_ih``; the
+    ``bias_hh`` parts zero), so that at initialisation the cells keep what they hold over time scales spread from one
+    step to ``max_steps`` (PyTorch's initialisation, biases near 0, halves a cell every step or so: a gradient from a
+    reward 20 steps after a cue is about ``2^-20`` of its size). Draws from torch's global generator.
+
+    :param lstm: An ``nn.LSTM`` with biases.
+    :param max_steps: The longest time scale, in steps (at least 3).
+    """
+    if not lstm.bias:
+        raise ValueError("chrono_init needs LSTM biases (lstm_kwargs bias=False has none)")
+    hidden = lstm.hidden_size
+    with th.no_grad():
+        for layer in range(lstm.num_layers):
+            bias_ih, bias_hh = getattr(lstm, f"bias_ih_l{layer}"), getattr(lstm, f"bias_hh_l{layer}")
+            forget = th.empty(hidden, dtype=bias_ih.dtype, device=bias_ih.device).uniform_(1.0, max_steps - 1.0).log_()
+            # Gates in PyTorch's order i, f, g, o, each a quarter of the bias.
+            bias_ih[:hidden], bias_ih[hidden : 2 * hidden] = -forget, forget
+            bias_hh[: 2 * hidden] = 0.0
 
 
 class DuelingHead(nn.Module):
@@ -577,6 +621,8 @@ class RecurrentDQNPolicy(BasePolicy):
         on for vector observations when ``policy_kwargs`` leaves it out (:func:`default_layer_norm`).
     :param weight_average: Also keep :attr:`q_net_average`, a weight average of the online network that greedy
         (``deterministic=True``) actions come from; set by ADRQN's ``average_tau`` (which moves it).
+    :param chrono_init: Chrono initialisation of the LSTM gate biases for memories of up to this many steps
+        (:func:`chrono_init_`, Tallec & Ollivier 2018); ``None`` (default): PyTorch's initialisation.
     """
 
     q_net: RecurrentQNetwork
@@ -604,6 +650,7 @@ class RecurrentDQNPolicy(BasePolicy):
         lstm_kwargs: dict[str, Any] | None = None,
         layer_norm: bool = False,
         weight_average: bool = False,
+        chrono_init: int | None = None,
     ) -> None:
         if not isinstance(action_space, spaces.Discrete):
             raise ValueError(f"RecurrentDQNPolicy needs a Discrete action space, got {action_space}")
@@ -638,6 +685,7 @@ class RecurrentDQNPolicy(BasePolicy):
         self.lstm_kwargs = check_lstm_kwargs(lstm_kwargs)
         self.layer_norm = bool(layer_norm)
         self.weight_average = bool(weight_average)
+        self.chrono_init = check_chrono_init(chrono_init)
         #: The keyword arguments of every :class:`RecurrentQNetwork` this policy builds (as SB3's ``DQNPolicy.net_args``;
         #: the features extractor is made per network).
         self.net_args: dict[str, Any] = dict(
@@ -651,6 +699,7 @@ class RecurrentDQNPolicy(BasePolicy):
             dueling=self.dueling,
             lstm_kwargs=self.lstm_kwargs,
             layer_norm=self.layer_norm,
+            chrono_init=self.chrono_init,
         )
         self._build(lr_schedule)
 

@@ -1,0 +1,59 @@
+"""``benchmarks/tmaze_outcomes.py``: the per-cue outcomes of T-maze final evaluations."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def outcomes():
+    spec = importlib.util.spec_from_file_location("tmaze_outcomes", ROOT / "benchmarks" / "tmaze_outcomes.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def write_run(folder: Path, algo: str, seed: int, episodes: list[tuple[float, int]], done: bool = True) -> None:
+    run = folder / "TMaze-v0" / algo / f"seed{seed}"
+    run.mkdir(parents=True)
+    result = {
+        "task": "TMaze-v0",
+        "algo": algo,
+        "seed": seed,
+        "final": {"returns": [r for r, _ in episodes], "lengths": [n for _, n in episodes]},
+    }
+    (run / "result.json").write_text(json.dumps(result))
+    if done:
+        (run / "done.json").write_text("{}")
+
+
+RIGHT, WRONG, TIMEOUT = (0.8, 21), (-1.2, 21), (-0.84, 84)  # the optimal walk to either arm, and the time limit
+
+
+def test_outcomes_of_each_cue_are_counted_per_algorithm(outcomes, tmp_path):
+    assert outcomes.task_max_steps() == 84
+    write_run(tmp_path, "a", 0, [RIGHT, (0.7, 31)] * 3)  # both cues right, on different walks
+    write_run(tmp_path, "a", 1, [RIGHT, WRONG, WRONG])
+    write_run(tmp_path, "a", 2, [TIMEOUT] * 4)  # both cues wait
+    write_run(tmp_path, "b", 0, [WRONG, TIMEOUT])
+    write_run(tmp_path, "b", 1, [RIGHT] * 2, done=False)  # unfinished: not read
+    text = outcomes.table([tmp_path])
+    rows = {line.split(" | ")[0].strip("| `"): line for line in text.splitlines()[2:]}
+    assert rows["a"] == "| `a` | 3 | 1 | 1 | 0 | 0 | 0 | 1 |"
+    assert rows["b"] == "| `b` | 1 | 0 | 0 | 0 | 0 | 1 | 0 |"
+    assert rows["all"] == "| all | 4 | 1 | 1 | 0 | 0 | 1 | 1 |"
+    assert "of the 2 runs that reach an arm from both cues | 2 | 0.50 | 1.00 | 0.50 |" in text
+
+
+def test_a_run_that_is_not_one_outcome_per_cue_is_an_error(outcomes, tmp_path):
+    write_run(tmp_path, "a", 0, [RIGHT, WRONG, TIMEOUT])
+    with pytest.raises(ValueError, match="3 distinct"):
+        outcomes.table([tmp_path])
+    with pytest.raises(SystemExit, match="no finished TMaze-v0 runs"):
+        outcomes.table([tmp_path / "empty"])
