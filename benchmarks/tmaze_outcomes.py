@@ -3,15 +3,16 @@
 ``TMaze-v0`` is deterministic once its cue is drawn, and so is a greedy policy: every final-evaluation episode with
 the same cue is the same episode. A final evaluation is therefore two outcomes, one per cue, each ``right`` (the
 cued arm), ``wrong`` (the other arm) or ``timeout`` (no arm before the time limit), told apart by the episode's
-return and length (an arm ends the episode with ``+1`` or ``wrong_reward`` after the step costs; a timeout has the
-step costs alone, over the time limit). The script reads every finished run of the given records folders, groups
-its final episodes by ``(return, length)`` and prints one row per algorithm with the counts of each pair of outcomes.
+return and length (the cued arm's ``+1`` leaves a positive return whenever it is reached; a timeout has the step
+costs alone, over the whole time limit; anything else ended at the other arm). The script reads every finished run
+of the given records folders (a run of the same algorithm and seed in a later folder is skipped), groups its final
+episodes by ``(return, length)`` and prints one row per algorithm with the counts of each pair of outcomes.
 
-Among the runs that reach an arm from both cues, a policy whose arm does not depend on the cue in any learnt way
-still takes a different arm for each cue about half the time (whatever the LSTM state carries of the first
-observation): ``right + right``, ``right + wrong`` and ``wrong + wrong`` come in about 1 : 2 : 1 (the last row gives
-that expectation). A learnt memory shows as ``right + right`` well above a quarter of those runs and ``wrong + wrong``
-near none.
+The arms are symmetric, so without a learnt memory ``right + right`` and ``wrong + wrong`` are equally likely: a
+policy that takes one arm whatever the cue gives ``right + wrong`` every time, and one whose arm follows whatever
+the LSTM state keeps of the first observation, without having learnt which arm that means, gives the two alike
+(1 : 2 : 1 with ``right + wrong`` if each cue's arm is an independent coin; the last row gives those counts). A
+learnt memory shows as ``right + right`` above ``wrong + wrong``, towards every run.
 
     python benchmarks/tmaze_outcomes.py benchmarks/results/suite-n3-2026-12-20 benchmarks/results/suite-tmaze-2026-12-15
 """
@@ -21,24 +22,35 @@ from __future__ import annotations
 import argparse
 from collections import Counter
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import gymnasium as gym
 
 from sb3_adrqn import suite
+from sb3_adrqn.envs import TMaze
 
 TASK = "TMaze-v0"
 PAIRS = ("right + right", "right + wrong", "wrong + wrong", "right + timeout", "timeout + wrong", "timeout + timeout")
 
 
-def episode_outcome(ret: float, length: int, max_steps: int) -> str:
-    """``right``, ``wrong`` or ``timeout`` for a T-maze episode of return ``ret`` and ``length`` steps."""
-    if length >= max_steps and ret > -1.0:  # the step costs alone (at most 0.84 with TMaze-v0's 0.01 per step)
+def registered_maze() -> TMaze:
+    """The ``TMaze-v0`` env as registered (its time limit and step cost)."""
+    env = gym.make(TASK)
+    maze = cast(TMaze, env.unwrapped)
+    env.close()
+    return maze
+
+
+def episode_outcome(ret: float, length: int, maze: TMaze) -> str:
+    """``right``, ``wrong`` or ``timeout`` for an episode of return ``ret`` and ``length`` steps in ``maze``."""
+    if ret > 0:  # the cued arm's +1 outweighs the step costs of any walk within the time limit
+        return "right"
+    if length >= maze.max_steps and abs(ret + maze.step_penalty * maze.max_steps) < 1e-6:
         return "timeout"
-    return "right" if ret > 0 else "wrong"
+    return "wrong"
 
 
-def run_outcomes(result: dict[str, Any], max_steps: int) -> str:
+def run_outcomes(result: dict[str, Any], maze: TMaze) -> str:
     """
     The pair of outcomes of one run's final evaluation (``"right + wrong"`` etc., in :data:`PAIRS` order), from the
     distinct ``(return, length)`` of its episodes: two for the two cues, one when both cues end alike.
@@ -52,7 +64,7 @@ def run_outcomes(result: dict[str, Any], max_steps: int) -> str:
             f"{result['algo']} seed {result['seed']}: {len(groups)} distinct (return, length) pairs in the final "
             "evaluation; a greedy policy on TMaze-v0 gives one per cue"
         )
-    kinds = sorted(episode_outcome(r, n, max_steps) for r, n in groups)
+    kinds = sorted(episode_outcome(r, n, maze) for r, n in groups)
     if len(kinds) == 1:
         kinds = kinds * 2
     return " + ".join(kinds)
@@ -60,12 +72,15 @@ def run_outcomes(result: dict[str, Any], max_steps: int) -> str:
 
 def table(folders: list[Path]) -> str:
     """The markdown table of outcome pairs by algorithm over the T-maze runs of ``folders``."""
-    max_steps = task_max_steps()
+    maze = registered_maze()
     counts: dict[str, Counter[str]] = {}
+    seen: set[tuple[str, int]] = set()
     for folder in folders:
         for result in suite.load_runs(folder):
-            if result["task"] == TASK:
-                counts.setdefault(result["algo"], Counter())[run_outcomes(result, max_steps)] += 1
+            key = (result["algo"], int(result["seed"]))
+            if result["task"] == TASK and key not in seen:  # a run copied into two records folders counts once
+                seen.add(key)
+                counts.setdefault(result["algo"], Counter())[run_outcomes(result, maze)] += 1
     if not counts:
         raise SystemExit(f"no finished {TASK} runs under {', '.join(map(str, folders))}")
     total: Counter[str] = sum(counts.values(), Counter())
@@ -80,16 +95,11 @@ def table(folders: list[Path]) -> str:
     both = sum(total[p] for p in PAIRS[:3])
     expected = (both / 4, both / 2, both / 4)
     lines.append(
-        f"| no memory: 1 : 2 : 1 of the {both} runs that reach an arm from both cues | {both} | "
+        f"| an independent coin per cue, over the {both} runs that reach an arm from both cues | {both} | "
         + " | ".join(f"{e:.2f}" for e in expected)
         + " | | | |"
     )
     return "\n".join(lines)
-
-
-def task_max_steps() -> int:
-    """The time limit of ``TMaze-v0`` as registered."""
-    return int(gym.make(TASK).unwrapped.max_steps)
 
 
 def main() -> None:

@@ -443,8 +443,8 @@ SINCE_THREE_STEP: tuple[Algo, ...] = (
     ADRQN_DEFAULTS.variant(
         "adrqn_munchausen",
         "sb3_adrqn `ADRQN`, library defaults plus Munchausen targets (`munchausen=True`: the scaled log-policy "
-        "bonus, which widens action gaps): in the T-maze's corridor forward gains only the step penalty (0.01) over "
-        "a no-op, a gap that the Q-values' noise swamps",
+        "bonus, which widens action gaps, such as the T-maze corridor's, where forward gains only the step penalty "
+        "(0.01) over a no-op, a gap that the Q-values' noise swamps)",
         munchausen=True,
     ),
     replace(ADRQN_DEFAULTS, tasks=("TMaze-v0",)).variant(
@@ -455,7 +455,7 @@ SINCE_THREE_STEP: tuple[Algo, ...] = (
         "one-step targets and zero-state windows)",
         sequence_length=32,
     ),
-    ADRQN_DEFAULTS.variant(
+    replace(ADRQN_DEFAULTS, tasks=("TMaze-v0",)).variant(
         "adrqn_chrono",
         "sb3_adrqn `ADRQN`, library defaults plus chrono initialisation of the LSTM gate biases for memories of up to "
         "100 steps (`policy_kwargs=dict(chrono_init=100)`, Tallec & Ollivier 2018): forget-gate biases log U(1, 99), "
@@ -463,11 +463,22 @@ SINCE_THREE_STEP: tuple[Algo, ...] = (
         "instead of halving it every step",
         policy_kwargs={"chrono_init": 100},
     ),
-    ADRQN_DEFAULTS.variant(
+    replace(ADRQN_DEFAULTS, tasks=("TMaze-v0",)).variant(
         "adrqn_no_rescaling",
         "sb3_adrqn `ADRQN`, library defaults but without value rescaling (`value_rescaling=False`): R2D2's h "
         "compresses values near 1 by about 3x, and with them the T-maze's action gaps of about 0.02",
         value_rescaling=False,
+    ),
+    replace(ADRQN_DEFAULTS, tasks=("TMaze-v0",)).variant(
+        "adrqn_episodes_munchausen",
+        "sb3_adrqn `ADRQN`, library defaults (3-step returns, stored state) with whole-episode windows "
+        "(`sequence_length=84`, the T-maze's time limit, half of each batch from episode starts: "
+        "`replay_buffer_kwargs=dict(episode_start_fraction=0.5)`) and Munchausen targets (`munchausen=True`): a window "
+        "from an episode's start holds the cue and the junction however long the walk, and the wider action gaps keep "
+        "the walk going",
+        sequence_length=84,
+        replay_buffer_kwargs={"episode_start_fraction": 0.5},
+        munchausen=True,
     ),
     ADRQN_DEFAULTS.variant(
         "adrqn_b128",

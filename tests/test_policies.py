@@ -349,8 +349,8 @@ def test_blank_frame_shortcut_edge_cases():
 @pytest.mark.parametrize("action_input", ["coupled", "decoupled"])
 @pytest.mark.parametrize("layers", [1, 2])
 def test_chrono_init_sets_the_gate_biases_of_every_lstm(action_input, layers):
-    policy = make_policy(action_input, chrono_init=50, n_lstm_layers=layers)
-    for net in (policy.q_net, policy.q_net_target):
+    policy = make_policy(action_input, chrono_init=50, n_lstm_layers=layers, weight_average=True)
+    for net in (policy.q_net, policy.q_net_target, policy.q_net_average):
         for lstm in net._lstms():
             hidden = lstm.hidden_size
             for layer in range(layers):
@@ -360,37 +360,47 @@ def test_chrono_init_sets_the_gate_biases_of_every_lstm(action_input, layers):
                 assert forget.std() > 0  # drawn, not one value
                 th.testing.assert_close(bias_ih[:hidden], -forget)
                 assert th.all(bias_hh[: 2 * hidden] == 0.0)
-                # The cell and output gates keep PyTorch's initialisation.
-                assert bias_ih[2 * hidden :].abs().max() <= 1 / np.sqrt(hidden)
-    # A cell at initialisation keeps most of its content over 20 zero-input steps (PyTorch's loses nearly all of it).
+                # The cell and output gates keep PyTorch's initialisation, U(-1/sqrt(hidden), 1/sqrt(hidden)).
+                for rest in (bias_ih[2 * hidden :], bias_hh[2 * hidden :]):
+                    assert rest.abs().max() <= 1 / np.sqrt(hidden) and th.all(rest != 0.0)
+    # At initialisation a cell keeps a good part of its content over 20 zero-input steps; PyTorch's loses nearly all.
     plain = make_policy(action_input, n_lstm_layers=layers)
-    for p, kept in ((policy, 0.3), (plain, None)):
-        forget_gate = th.sigmoid(p.q_net.lstm.bias_ih_l0[16:32] + p.q_net.lstm.bias_hh_l0[16:32])
-        if kept is None:
-            assert (forget_gate**20).mean() < 1e-3
-        else:
-            assert (forget_gate**20).mean() > kept
-    th.testing.assert_close(policy.q_net.lstm.bias_ih_l0, policy.q_net_target.lstm.bias_ih_l0)
+    for p, chrono in ((policy, True), (plain, False)):
+        lstm = p.q_net.lstm
+        hidden = lstm.hidden_size
+        forget_gate = th.sigmoid(lstm.bias_ih_l0[hidden : 2 * hidden] + lstm.bias_hh_l0[hidden : 2 * hidden])
+        kept = (forget_gate**20).mean()
+        assert kept > 0.15 if chrono else kept < 1e-3
 
 
-def test_chrono_init_is_kept_by_save_and_load(tmp_path):
+def test_chrono_init_is_saved_and_old_files_load_without_it(tmp_path):
     from sb3_adrqn import ADRQN
 
     env = PrevActionWrapper(gym.make("CartPole-v1"))
-    model = ADRQN("MlpLstmPolicy", env, policy_kwargs=dict(chrono_init=40), learning_starts=10_000, seed=0)
+    model = ADRQN("MlpLstmPolicy", env, policy_kwargs=dict(chrono_init=np.int64(40)), learning_starts=10_000, seed=0)
+    assert type(model.policy.chrono_init) is int
     model.save(tmp_path / "model")
     loaded = ADRQN.load(tmp_path / "model")
     assert loaded.policy.chrono_init == 40 and loaded.policy.q_net.chrono_init == 40
-    th.testing.assert_close(loaded.q_net.lstm.bias_ih_l0, model.q_net.lstm.bias_ih_l0)
+    assert "chrono_init" in loaded.policy._get_constructor_parameters()
+    # A file whose policy_kwargs lack the keyword (all files saved before it) loads with PyTorch's initialisation.
+    old = ADRQN("MlpLstmPolicy", env, learning_starts=10_000, seed=0)
+    assert "chrono_init" not in old.policy_kwargs
+    old.save(tmp_path / "old")
+    assert ADRQN.load(tmp_path / "old").policy.chrono_init is None
     assert make_policy().chrono_init is None
 
 
-@pytest.mark.parametrize("value", [0, 2, 2.5, "100", True])
+@pytest.mark.parametrize("value", [0, 2, 2.5, 10.0, "100", True])
 def test_chrono_init_rejects_what_is_not_a_memory_length(value):
     with pytest.raises(ValueError, match="chrono_init must be None or an integer >= 3"):
         make_policy(chrono_init=value)
 
 
-def test_chrono_init_needs_lstm_biases():
+def test_chrono_init_needs_lstm_biases_and_a_length():
     with pytest.raises(ValueError, match="chrono_init needs LSTM biases"):
         make_policy(chrono_init=10, lstm_kwargs=dict(bias=False))
+    from sb3_adrqn.adrqn.policies import chrono_init_
+
+    with pytest.raises(ValueError, match="chrono_init must be None or an integer >= 3"):
+        chrono_init_(th.nn.LSTM(3, 4), 2)

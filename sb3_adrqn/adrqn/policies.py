@@ -495,13 +495,15 @@ def chrono_init_(lstm: nn.LSTM, max_steps: int) -> None:
     """
     Chrono initialisation (Tallec & Ollivier 2018, *Can Recurrent Neural Networks Warp Time?*), in place: each layer's
     forget-gate bias ``b_f ~ log U(1, max_steps - 1)`` and input-gate bias ``b_i = -b_f`` (in ``bias_ih``; the
-    ``bias_hh`` parts zero), so that at initialisation the cells keep what they hold over time scales spread from one
-    step to ``max_steps`` (PyTorch's initialisation, biases near 0, halves a cell every step or so: a gradient from a
-    reward 20 steps after a cue is about ``2^-20`` of its size). Draws from torch's global generator.
+    ``bias_hh`` parts zero), so that at initialisation the cells keep what they hold over time scales spread from two
+    steps to ``max_steps`` (PyTorch's initialisation, biases near 0, halves a cell every step or so: a gradient from a
+    reward 20 steps after a cue is about ``2^-20`` of its size). Draws from torch's global generator (so the draws
+    after it, the Q head's initialisation among them, differ from a network without it).
 
     :param lstm: An ``nn.LSTM`` with biases.
-    :param max_steps: The longest time scale, in steps (at least 3).
+    :param max_steps: The longest time scale, in steps (an integer of at least 3).
     """
+    max_steps = cast(int, check_chrono_init(max_steps))
     if not lstm.bias:
         raise ValueError("chrono_init needs LSTM biases (lstm_kwargs bias=False has none)")
     hidden = lstm.hidden_size
