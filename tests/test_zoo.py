@@ -18,7 +18,7 @@ ENTRIES = [
     (algo, env_id)
     for algo in ("adrqn", "drqn", "ddrqn")
     for env_id in ("CartPoleNoVel-v1", "FlickerCartPole-v1", "MinAtar/Breakout-v1", "PongNoFrameskip-v4")
-] + [("adrqn", "FlickerAcrobot-v1")]
+] + [("adrqn", "FlickerAcrobot-v1"), ("adrqn", "TMaze-v0")]
 
 
 def test_yaml_conventions():
@@ -266,3 +266,13 @@ def test_train_without_conf_uses_the_shipped_config(tmp_path):
     config = (tmp_path / "adrqn" / "CartPoleNoVel-v1_1" / "CartPoleNoVel-v1" / "config.yml").read_text()
     shipped = yaml.safe_load((CONFIGS / "adrqn.yml").read_text())["CartPoleNoVel-v1"]
     assert "MlpLstmPolicy" in config and str(shipped["target_update_interval"]) in config
+
+
+def test_tmaze_entry_trains_with_its_long_memory_settings(tmp_path):
+    from sb3_adrqn import ADRQN
+
+    _train(tmp_path, "adrqn", "TMaze-v0", "-n", "300")
+    model = ADRQN.load(next((tmp_path / "adrqn" / "TMaze-v0_1").glob("TMaze-v0.zip")))
+    assert model.sequence_length == 84 and model.munchausen
+    assert model.replay_buffer_kwargs["episode_start_fraction"] == 0.5
+    assert model.n_steps == 3 and model.stored_state  # the class defaults otherwise
