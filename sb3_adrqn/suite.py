@@ -406,16 +406,18 @@ DDRQN_DEFAULTS = Algo(
     model_class="DDRQN",
 )
 
+#: Library-default ADRQN on the T-maze only: the base of the entries that vary its long-memory settings.
+ADRQN_TMAZE = replace(ADRQN_DEFAULTS, tasks=("TMaze-v0",))
 #: The long-memory ablations of ADRQN on the T-maze: training windows of 32 steps (longer than its 20-step corridor)
 #: and whole-episode windows; the entries below vary one of them.
-ADRQN_WINDOW32 = replace(ADRQN_DEFAULTS, tasks=("TMaze-v0",)).variant(
+ADRQN_WINDOW32 = ADRQN_TMAZE.variant(
     "adrqn_window32",
     "sb3_adrqn `ADRQN`, library defaults but training windows of 32 steps (`sequence_length=32`), longer "
     "than the T-maze's 20-step corridor, from a zero state (`stored_state=False`)",
     sequence_length=32,
     **ZERO_STATE,
 )
-ADRQN_EPISODES = replace(ADRQN_DEFAULTS, tasks=("TMaze-v0",)).variant(
+ADRQN_EPISODES = ADRQN_TMAZE.variant(
     "adrqn_episodes",
     "sb3_adrqn `ADRQN`, library defaults but whole-episode windows: `sequence_length=84` (the T-maze's time "
     "limit) with half of each batch from episode starts (`replay_buffer_kwargs=dict(episode_start_fraction="
@@ -447,7 +449,7 @@ SINCE_THREE_STEP: tuple[Algo, ...] = (
         "(0.01) over a no-op, a gap that the Q-values' noise swamps)",
         munchausen=True,
     ),
-    replace(ADRQN_DEFAULTS, tasks=("TMaze-v0",)).variant(
+    ADRQN_TMAZE.variant(
         "adrqn_seq32",
         "sb3_adrqn `ADRQN`, library defaults (3-step returns, stored state) but training windows of 32 steps "
         "(`sequence_length=32`), longer than the T-maze's 20-step corridor: a window that starts at an episode's first "
@@ -455,7 +457,7 @@ SINCE_THREE_STEP: tuple[Algo, ...] = (
         "one-step targets and zero-state windows)",
         sequence_length=32,
     ),
-    replace(ADRQN_DEFAULTS, tasks=("TMaze-v0",)).variant(
+    ADRQN_TMAZE.variant(
         "adrqn_chrono",
         "sb3_adrqn `ADRQN`, library defaults plus chrono initialisation of the LSTM gate biases for memories of up to "
         "100 steps (`policy_kwargs=dict(chrono_init=100)`, Tallec & Ollivier 2018): forget-gate biases log U(1, 99), "
@@ -463,13 +465,13 @@ SINCE_THREE_STEP: tuple[Algo, ...] = (
         "instead of halving it every step",
         policy_kwargs={"chrono_init": 100},
     ),
-    replace(ADRQN_DEFAULTS, tasks=("TMaze-v0",)).variant(
+    ADRQN_TMAZE.variant(
         "adrqn_no_rescaling",
         "sb3_adrqn `ADRQN`, library defaults but without value rescaling (`value_rescaling=False`): R2D2's h "
         "compresses values near 1 by about 3x, and with them the T-maze's action gaps of about 0.02",
         value_rescaling=False,
     ),
-    replace(ADRQN_DEFAULTS, tasks=("TMaze-v0",)).variant(
+    ADRQN_TMAZE.variant(
         "adrqn_episodes_munchausen",
         "sb3_adrqn `ADRQN`, library defaults (3-step returns, stored state) with whole-episode windows "
         "(`sequence_length=84`, the T-maze's time limit, half of each batch from episode starts: "
