@@ -10,7 +10,7 @@ ROOT = Path(__file__).resolve().parents[1]
 def test_window_cost_prints_a_row_per_length():
     out = subprocess.run(
         [sys.executable, str(ROOT / "benchmarks" / "window_cost.py"), "--lengths", "4", "8", "--fill", "300"]
-        + ["--steps", "1", "--reps", "1", "--batch-size", "4"],
+        + ["--steps", "1", "--reps", "1", "--batch-size", "4", "--no-write"],
         capture_output=True,
         text=True,
         check=True,
