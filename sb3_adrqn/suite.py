@@ -482,6 +482,25 @@ SINCE_THREE_STEP: tuple[Algo, ...] = (
         replay_buffer_kwargs={"episode_start_fraction": 0.5},
         munchausen=True,
     ),
+    ADRQN_TMAZE.variant(
+        "adrqn_episodes_n3",
+        "sb3_adrqn `ADRQN`, library defaults (3-step returns, stored state) with whole-episode windows "
+        "(`sequence_length=84`, half of each batch from episode starts: `replay_buffer_kwargs=dict("
+        "episode_start_fraction=0.5)`) and no Munchausen targets: `adrqn_episodes_munchausen` without its third "
+        "setting",
+        sequence_length=84,
+        replay_buffer_kwargs={"episode_start_fraction": 0.5},
+    ),
+    ADRQN_TMAZE.variant(
+        "adrqn_starts32_munchausen",
+        "sb3_adrqn `ADRQN`, library defaults (3-step returns, stored state) with training windows of 32 steps "
+        "(`sequence_length=32`), half of each batch from episode starts (`replay_buffer_kwargs=dict("
+        "episode_start_fraction=0.5)`) and Munchausen targets (`munchausen=True`): `adrqn_episodes_munchausen` with "
+        "windows of 32 steps instead of 84 (about half the update cost)",
+        sequence_length=32,
+        replay_buffer_kwargs={"episode_start_fraction": 0.5},
+        munchausen=True,
+    ),
     ADRQN_DEFAULTS.variant(
         "adrqn_b128",
         "sb3_adrqn `ADRQN`, library defaults but 64 updates on batches of 128 windows per phase (`batch_size=128, "
