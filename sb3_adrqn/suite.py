@@ -483,21 +483,33 @@ SINCE_THREE_STEP: tuple[Algo, ...] = (
         munchausen=True,
     ),
     ADRQN_TMAZE.variant(
-        "adrqn_episodes_n3",
-        "sb3_adrqn `ADRQN`, library defaults (3-step returns, stored state) with whole-episode windows "
-        "(`sequence_length=84`, half of each batch from episode starts: `replay_buffer_kwargs=dict("
-        "episode_start_fraction=0.5)`) and no Munchausen targets: `adrqn_episodes_munchausen` without its third "
-        "setting",
-        sequence_length=84,
-        replay_buffer_kwargs={"episode_start_fraction": 0.5},
-    ),
-    ADRQN_TMAZE.variant(
         "adrqn_starts32_munchausen",
         "sb3_adrqn `ADRQN`, library defaults (3-step returns, stored state) with training windows of 32 steps "
         "(`sequence_length=32`), half of each batch from episode starts (`replay_buffer_kwargs=dict("
         "episode_start_fraction=0.5)`) and Munchausen targets (`munchausen=True`): `adrqn_episodes_munchausen` with "
         "windows of 32 steps instead of 84 (about half the update cost)",
         sequence_length=32,
+        replay_buffer_kwargs={"episode_start_fraction": 0.5},
+        munchausen=True,
+    ),
+    ADRQN_TMAZE.variant(
+        "adrqn_seq32_starts",
+        "`adrqn_starts32_munchausen` without Munchausen targets: library defaults (3-step returns, stored state) with "
+        "32-step windows, half of each batch from episode starts",
+        sequence_length=32,
+        replay_buffer_kwargs={"episode_start_fraction": 0.5},
+    ),
+    ADRQN_TMAZE.variant(
+        "adrqn_seq32_munchausen",
+        "`adrqn_starts32_munchausen` without the episode-start windows: library defaults (3-step returns, stored "
+        "state) with 32-step windows drawn uniformly and Munchausen targets",
+        sequence_length=32,
+        munchausen=True,
+    ),
+    ADRQN_TMAZE.variant(
+        "adrqn_starts_munchausen",
+        "`adrqn_starts32_munchausen` with the defaults' 10-step windows: library defaults (3-step returns, stored "
+        "state), half of each batch from episode starts and Munchausen targets",
         replay_buffer_kwargs={"episode_start_fraction": 0.5},
         munchausen=True,
     ),
