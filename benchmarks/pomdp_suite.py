@@ -74,7 +74,15 @@ def main(argv: list[str] | None = None) -> None:
         print(f"ran {len(result.ran)}, skipped {len(result.skipped)} finished, failed {len(result.failed)}")
         for name, error in result.failed:
             print(f"FAILED {name}: {error}")
-    section = report(args.output, docs=args.docs, command=command.strip(), reps=args.reps, write=not args.no_write)
+    section = report(
+        args.output,
+        docs=args.docs,
+        command=command.strip(),
+        reps=args.reps,
+        write=not args.no_write,
+        tasks=args.tasks,
+        algos=args.algos,
+    )
     print(section)
 
 

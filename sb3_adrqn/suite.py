@@ -1586,21 +1586,40 @@ def task_table(task: str, runs: list[dict[str, Any]], randoms: dict[str, float])
     return "\n".join(lines)
 
 
+def _palette_place(algo: str) -> int:
+    """``algo``'s place in :data:`ALGOS`, modulo the 60 colours of :func:`algo_color`."""
+    return list(ALGOS).index(algo) % 60
+
+
 def algo_color(algo: str) -> tuple[float, float, float, float]:
     """
-    The colour of ``algo`` in every figure: its place in :data:`ALGOS` picks one of matplotlib's ``tab20`` colours
-    (the ten strong ones first, then their light shades), then of ``tab20b`` and ``tab20c``, so that up to 60
-    algorithms never share a colour (``tab10`` has ten: the later algorithms used to share its last one).
+    The colour of ``algo`` in every figure: its place in :data:`ALGOS` picks one of matplotlib's ten strong ``tab20``
+    colours, then of ``tab20b`` and ``tab20c``, then of ``tab20``'s ten light shades, so that up to 60 algorithms never
+    share a colour (``tab10`` has ten: the later algorithms used to share its last one). Colours of different groups
+    can come close (``tab20c``'s first blue is nearly ``tab20``'s); :func:`algo_linestyle` tells them apart.
     """
     import matplotlib.pyplot as plt
 
-    index = list(ALGOS).index(algo) % 60
-    if index < 20:
-        colour = plt.cm.tab20(2 * index if index < 10 else 2 * (index - 10) + 1)
+    index = _palette_place(algo)
+    if index < 10:
+        colour = plt.cm.tab20(2 * index)
+    elif index < 50:  # five hues of four shades each: neighbours in ALGOS step through the hues first
+        place = (index - 10) % 20
+        colour = (plt.cm.tab20b if index < 30 else plt.cm.tab20c)(4 * (place % 5) + place // 5)
     else:
-        colour = (plt.cm.tab20b if index < 40 else plt.cm.tab20c)(index % 20)
+        colour = plt.cm.tab20(2 * (index - 50) + 1)
     red, green, blue, alpha = colour
     return red, green, blue, alpha
+
+
+def algo_linestyle(algo: str) -> str:
+    """
+    The line style of ``algo``'s learning curves, one per colour group of :func:`algo_color`: solid (``tab20``'s strong
+    colours), dashed (``tab20b``), dash-dot (``tab20c``), dotted (``tab20``'s light shades), so that two curves whose
+    colours come close still look apart.
+    """
+    index = _palette_place(algo)
+    return "-" if index < 10 else "--" if index < 30 else "-." if index < 50 else ":"
 
 
 def plot_curves(task: str, runs: list[dict[str, Any]], randoms: dict[str, float], path: Path) -> bool:
@@ -1623,7 +1642,7 @@ def plot_curves(task: str, runs: list[dict[str, Any]], randoms: dict[str, float]
         mean, std = values.mean(axis=0), values.std(axis=0)
         color = algo_color(algo)
         seeds = f"{len(curves)} seed" + ("s" if len(curves) != 1 else "")
-        ax.plot(steps, mean, color=color, label=f"{algo} (mean ± std over {seeds})")
+        ax.plot(steps, mean, color=color, ls=algo_linestyle(algo), label=f"{algo} (mean ± std over {seeds})")
         ax.fill_between(steps, mean - std, mean + std, color=color, alpha=0.15)
         drawn = True
     if not drawn:
@@ -1693,6 +1712,8 @@ def report(
     reps: int = 2000,
     write: bool = True,
     log: Callable[[str], None] | None = print,
+    tasks: Sequence[str] | None = None,
+    algos: Sequence[str] | None = None,
 ) -> str:
     """
     Aggregate the finished runs under ``output`` into tables and figures: ``<docs>/figures/suite_*.png`` and the
@@ -1703,8 +1724,16 @@ def report(
     :param command: The command that makes this report.
     :param reps: Bootstrap replications.
     :param write: Write the figures and the section (else only return the section).
+    :param log: Where progress lines go (``None``: nowhere).
+    :param tasks: Report only these tasks (keys of :data:`TASKS`; ``None``: every task with finished runs).
+    :param algos: Report only these algorithms (keys of :data:`ALGOS`; ``None``: every one with finished runs).
     :return: The markdown section.
+    :raises ValueError: for a task or algorithm name the suite does not know.
     """
+    for kind, names, known in (("task", tasks, TASKS), ("algorithm", algos, ALGOS)):
+        unknown = sorted(set(names or ()) - set(known))
+        if unknown:
+            raise ValueError(f"Unknown {kind}(s) {unknown}: choose from {', '.join(known)}")
     from sb3_adrqn.report import write_section
 
     output, docs = Path(output), Path(docs)
@@ -1720,9 +1749,13 @@ def report(
         keys = ("budget", "eval_freq", "eval_episodes", "final_episodes")
         stale = [r for r in runs if any(r[k] != wanted[(r["task"], r["algo"], r["seed"])][k] for k in keys)]
         runs = [r for r in runs if r not in stale]
+    runs = [r for r in runs if (tasks is None or r["task"] in tasks) and (algos is None or r["algo"] in algos)]
+    expected = {k: manifest[k] for k in ("tasks", "algos", "seeds")} if manifest else None
+    if expected is not None:  # what was asked for, within what this report covers
+        expected["tasks"] = [t for t in expected["tasks"] if tasks is None or t in tasks]
+        expected["algos"] = [a for a in expected["algos"] if algos is None or a in algos]
     tasks = [t for t in TASKS if any(r["task"] == t for r in runs)]
     randoms = {t: random_score(t, cache=output / "random_scores.json") for t in tasks}
-    expected = {k: manifest[k] for k in ("tasks", "algos", "seeds")} if manifest else None
     agg = aggregate(runs, randoms, expected, reps=reps) if runs else None
     figures = docs / "figures"
     lines = [f"<!-- {SECTION} -->", "## POMDP suite: library-default ADRQN vs RecurrentPPO, DRQN, DDRQN, DQN", ""]
@@ -1758,7 +1791,7 @@ def report(
         "",
         "| algorithm | what |",
         "|---|---|",
-        *[f"| {a.name} | {a.description} |" for a in ALGOS.values()],
+        *[f"| {a.name} | {a.description} |" for a in ALGOS.values() if any(r["algo"] == a.name for r in runs)],
         "",
         "| task | budget (steps) | eval every | eval / final episodes | score | random (0) | max (1) | max from |",
         "|---|---|---|---|---|---|---|---|",

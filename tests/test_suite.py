@@ -423,6 +423,11 @@ def test_every_algorithm_has_a_colour_of_its_own():
     assert len(suite.ALGOS) > 20  # more than tab10 and tab20 have: they once shared their last colours
     assert len(set(colours)) == len(colours)
     assert suite.algo_color("adrqn") == suite.algo_color("adrqn")  # the same in every figure
+    # Colours that look alike (tab20c's first blue is nearly tab20's) come with different line styles in the curves.
+    for i, a in enumerate(suite.ALGOS):
+        for b in list(suite.ALGOS)[i + 1 :]:
+            close = max(abs(x - y) for x, y in zip(suite.algo_color(a), suite.algo_color(b), strict=True)) < 0.09
+            assert not close or suite.algo_linestyle(a) != suite.algo_linestyle(b), (a, b)
 
 
 def test_versions_name_the_code_that_ran():
@@ -482,6 +487,23 @@ def test_suite_pairs_script_on_the_committed_records(capsys, monkeypatch):
         with pytest.raises(SystemExit):
             module.main()
         assert bad.split("@")[0] in capsys.readouterr().err
+
+
+def test_report_only_covers_the_tasks_and_algorithms_asked_for(tmp_path, capsys):
+    # --tasks and --algos narrow a report of finished runs as they narrow a run; an unknown name is an error.
+    folder = str(ROOT / "benchmarks" / "results" / "suite-tmaze-2026-12-15")
+    cli = _load_cli()
+    cli.main(
+        ["--output", folder, "--report-only", "--no-write", "--reps", "50", "--algos", "adrqn_window32", "adrqn_episodes"]
+    )
+    section = capsys.readouterr().out
+    rows = {line.split("|")[1].strip() for line in section.splitlines() if line.startswith("| adrqn")}
+    assert {"adrqn_window32", "adrqn_episodes"} <= rows and "adrqn_starts32" not in rows  # all five have records
+    assert "Missing runs: none." in section  # the runs asked for at the time, within the two
+    cli.main(["--output", folder, "--report-only", "--no-write", "--reps", "50", "--tasks", "CartPoleNoVel-v1"])
+    assert "adrqn_window32 |" not in capsys.readouterr().out.split("| algorithm | IQM")[0].split("| task |")[-1]
+    with pytest.raises(ValueError, match="Unknown algorithm"):
+        suite.report(folder, docs=tmp_path, algos=["adrqn_nope"], write=False, log=None)
 
 
 def test_tmaze_gaps_script_probes_the_greedy_values(capsys, monkeypatch):
