@@ -142,14 +142,15 @@ FlickerAcrobot-v1:
   policy_kwargs: "dict(lstm_hidden_size=64, action_embedding_dim=16, dueling=True)"
 
 # The T-maze (registered by sb3_adrqn: the cue on the first step, the decision 21 steps later). The class defaults'
-# 10-step windows end at chance (0.49 +- 0.45); windows as long as the time limit, half of each batch from episode
-# starts, and Munchausen targets end at 1.00 success on 5 of 5 seeds at 50k steps (docs/results.md, "The T-maze
-# solved"); the rest are the class defaults.
+# 10-step windows end at chance (0.49 +- 0.45); 32-step windows, half of each batch from episode starts, and
+# Munchausen targets end at 1.00 success on 5 of 5 seeds at 50k steps, every seed at 1.00 from 30k steps on, at about
+# 125 steps/s (windows as long as the time limit, 84, also end at 1.00, less steadily and at half the speed;
+# docs/results.md, "The T-maze solved"); the rest are the class defaults.
 TMaze-v0:
   env_wrapper:
     - sb3_adrqn.wrappers.PrevActionWrapper
   n_timesteps: !!float 5e4
   policy: 'MlpLstmPolicy'
-  sequence_length: 84
+  sequence_length: 32
   replay_buffer_kwargs: "dict(episode_start_fraction=0.5)"
   munchausen: True

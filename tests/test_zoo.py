@@ -273,6 +273,6 @@ def test_tmaze_entry_trains_with_its_long_memory_settings(tmp_path):
 
     _train(tmp_path, "adrqn", "TMaze-v0", "-n", "300")
     model = ADRQN.load(next((tmp_path / "adrqn" / "TMaze-v0_1").glob("TMaze-v0.zip")))
-    assert model.sequence_length == 84 and model.munchausen
+    assert model.sequence_length == 32 and model.munchausen
     assert model.replay_buffer_kwargs["episode_start_fraction"] == 0.5
     assert model.n_steps == 3 and model.stored_state  # the class defaults otherwise
