@@ -145,7 +145,7 @@ FlickerAcrobot-v1:
 # 10-step windows end at chance (0.49 +- 0.45); 32-step windows, half of each batch from episode starts, and
 # Munchausen targets end at 1.00 success on 5 of 5 seeds at 50k steps, every seed at 1.00 from 30k steps on, at about
 # 125 steps/s (windows as long as the time limit, 84, also end at 1.00, less steadily and at half the speed;
-# docs/results.md, "The T-maze solved"); the rest are the class defaults.
+# docs/results.md, "The T-maze with two settings"); the rest are the class defaults.
 TMaze-v0:
   env_wrapper:
     - sb3_adrqn.wrappers.PrevActionWrapper
