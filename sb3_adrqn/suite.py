@@ -534,6 +534,13 @@ SINCE_THREE_STEP: tuple[Algo, ...] = (
         batch_size=128,
         gradient_steps=64,
     ),
+    replace(DRQN_DEFAULTS, tasks=("TMaze-v0",)).variant(
+        "drqn_seq32_starts",
+        "sb3_adrqn `DRQN`, library defaults (3-step returns, stored state) with `adrqn_seq32_starts`'s two T-maze "
+        "settings: 32-step windows, half of each batch from episode starts (observations only: no previous action)",
+        sequence_length=32,
+        replay_buffer_kwargs={"episode_start_fraction": 0.5},
+    ),
 )
 ALGOS: dict[str, Algo] = {
     algo.name: _one_step(algo)
