@@ -1593,40 +1593,50 @@ def task_table(task: str, runs: list[dict[str, Any]], randoms: dict[str, float])
     return "\n".join(lines)
 
 
-def _palette_place(algo: str) -> int:
-    """``algo``'s place in :data:`ALGOS`, modulo the 60 colours of :func:`algo_color`."""
-    return list(ALGOS).index(algo) % 60
+#: The colour groups of :func:`algo_color`, in order, with their sizes and the line style of :func:`algo_linestyle`.
+PALETTE_GROUPS: tuple[tuple[str, int, str], ...] = (
+    ("tab20, strong", 10, "-"),
+    ("tab20b", 20, "--"),
+    ("tab20c", 20, "-."),
+    ("tab20, light", 10, ":"),
+)
+
+
+def _palette_slot(algo: str) -> tuple[int, int]:
+    """``algo``'s colour group (an index of :data:`PALETTE_GROUPS`) and its place in it, from its place in :data:`ALGOS`."""
+    index = list(ALGOS).index(algo) % sum(size for _, size, _ in PALETTE_GROUPS)
+    for group, (_, size, _) in enumerate(PALETTE_GROUPS):
+        if index < size:
+            return group, index
+        index -= size
+    raise AssertionError("unreachable: the index is taken modulo the palette's size")
 
 
 def algo_color(algo: str) -> tuple[float, float, float, float]:
     """
     The colour of ``algo`` in every figure: its place in :data:`ALGOS` picks one of matplotlib's ten strong ``tab20``
-    colours, then of ``tab20b`` and ``tab20c``, then of ``tab20``'s ten light shades, so that up to 60 algorithms never
-    share a colour (``tab10`` has ten: the later algorithms used to share its last one). Colours of different groups
-    can come close (``tab20c``'s first blue is nearly ``tab20``'s); :func:`algo_linestyle` tells them apart.
+    colours, then of ``tab20b`` and ``tab20c``, then of ``tab20``'s ten light shades (:data:`PALETTE_GROUPS`), so that
+    up to 60 algorithms never share a colour (``tab10`` has ten: the later algorithms used to share its last one).
+    Colours of different groups can come close (``tab20c``'s first blue is nearly ``tab20``'s); :func:`algo_linestyle`
+    tells them apart.
     """
     import matplotlib.pyplot as plt
 
-    index = _palette_place(algo)
-    if index < 10:
-        colour = plt.cm.tab20(2 * index)
-    elif index < 50:  # five hues of four shades each: neighbours in ALGOS step through the hues first
-        place = (index - 10) % 20
-        colour = (plt.cm.tab20b if index < 30 else plt.cm.tab20c)(4 * (place % 5) + place // 5)
-    else:
-        colour = plt.cm.tab20(2 * (index - 50) + 1)
+    group, place = _palette_slot(algo)
+    if group in (0, 3):  # tab20 alternates strong and light shades
+        colour = plt.cm.tab20(2 * place + (group == 3))
+    else:  # five hues of four shades each: neighbours in ALGOS step through the hues first
+        colour = (plt.cm.tab20b if group == 1 else plt.cm.tab20c)(4 * (place % 5) + place // 5)
     red, green, blue, alpha = colour
     return red, green, blue, alpha
 
 
 def algo_linestyle(algo: str) -> str:
     """
-    The line style of ``algo``'s learning curves, one per colour group of :func:`algo_color`: solid (``tab20``'s strong
-    colours), dashed (``tab20b``), dash-dot (``tab20c``), dotted (``tab20``'s light shades), so that two curves whose
-    colours come close still look apart.
+    The line style of ``algo``'s learning curves, one per colour group of :func:`algo_color` (:data:`PALETTE_GROUPS`):
+    solid, dashed, dash-dot, dotted, so that two curves whose colours come close still look apart.
     """
-    index = _palette_place(algo)
-    return "-" if index < 10 else "--" if index < 30 else "-." if index < 50 else ":"
+    return PALETTE_GROUPS[_palette_slot(algo)[0]][2]
 
 
 def plot_curves(task: str, runs: list[dict[str, Any]], randoms: dict[str, float], path: Path) -> bool:
@@ -1762,6 +1772,7 @@ def report(
         expected["tasks"] = [t for t in expected["tasks"] if tasks is None or t in tasks]
         expected["algos"] = [a for a in expected["algos"] if algos is None or a in algos]
     tasks = [t for t in TASKS if any(r["task"] == t for r in runs)]
+    reported = {r["algo"] for r in runs}
     randoms = {t: random_score(t, cache=output / "random_scores.json") for t in tasks}
     agg = aggregate(runs, randoms, expected, reps=reps) if runs else None
     figures = docs / "figures"
@@ -1798,7 +1809,7 @@ def report(
         "",
         "| algorithm | what |",
         "|---|---|",
-        *[f"| {a.name} | {a.description} |" for a in ALGOS.values() if any(r["algo"] == a.name for r in runs)],
+        *[f"| {a.name} | {a.description} |" for a in ALGOS.values() if a.name in reported],
         "",
         "| task | budget (steps) | eval every | eval / final episodes | score | random (0) | max (1) | max from |",
         "|---|---|---|---|---|---|---|---|",
