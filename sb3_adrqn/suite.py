@@ -534,6 +534,19 @@ SINCE_THREE_STEP: tuple[Algo, ...] = (
         batch_size=128,
         gradient_steps=64,
     ),
+    ADRQN_DEFAULTS.variant(
+        "adrqn_per",
+        "sb3_adrqn `ADRQN`, library defaults plus prioritised sequence replay (`prioritized=True`: windows drawn by "
+        "their TD errors), aimed at the rare stretches of dense blank frames in which the greedy pole falls on "
+        "flickering CartPole",
+        prioritized=True,
+    ),
+    ADRQN_DEFAULTS.variant(
+        "adrqn_lstm128",
+        "sb3_adrqn `ADRQN`, library defaults but a 128-unit LSTM (`policy_kwargs=dict(lstm_hidden_size=128)`), for a "
+        "more precise dead reckoning across blank frames",
+        policy_kwargs={"lstm_hidden_size": 128},
+    ),
     replace(DRQN_DEFAULTS, tasks=("TMaze-v0",)).variant(
         "drqn_seq32_starts",
         "sb3_adrqn `DRQN`, library defaults (3-step returns, stored state) with `adrqn_seq32_starts`'s two T-maze "
