@@ -547,12 +547,6 @@ SINCE_THREE_STEP: tuple[Algo, ...] = (
         "more precise dead reckoning across blank frames",
         policy_kwargs={"lstm_hidden_size": 128},
     ),
-    ADRQN_DEFAULTS.variant(
-        "adrqn_lr2e-3",
-        "sb3_adrqn `ADRQN`, library defaults but twice the learning rate (`learning_rate=2e-3`, about the RL Zoo's "
-        "tuned DQN CartPole rate of 2.3e-3), for CartPoleNoVel's slow climb to 500 (35k-50k steps at 1e-3)",
-        learning_rate=2e-3,
-    ),
     replace(DRQN_DEFAULTS, tasks=("TMaze-v0",)).variant(
         "drqn_seq32_starts",
         "sb3_adrqn `DRQN`, library defaults (3-step returns, stored state) with `adrqn_seq32_starts`'s two T-maze "
