@@ -64,8 +64,10 @@ CartPoleNoVel-v1:
   policy_kwargs: "dict(lstm_hidden_size=64, action_embedding_dim=16)"
 
 # CartPole-v1 with each observation blanked with probability 0.5 (registered by sb3_adrqn). The class defaults as
-# above: final 456 +- 39 over 5 seeds at 50k steps (414 +- 82 with one-step targets, 188 +- 70 with zero-state
-# windows as well; docs/results.md, "3-step returns" and "Stored state").
+# above plus prioritised sequence replay: final 473 +- 15 over 5 seeds at 50k steps, every seed stable, against the
+# defaults' 456 +- 39 (3 of 5 stable; 414 +- 82 with one-step targets, 188 +- 70 with zero-state windows as well).
+# The priorities draw the rare windows in which the pole nearly falls after many blank frames (docs/results.md,
+# "Why the greedy pole falls on flickering CartPole", "3-step returns" and "Stored state").
 FlickerCartPole-v1:
   env_wrapper:
     - sb3_adrqn.wrappers.PrevActionWrapper
@@ -85,6 +87,7 @@ FlickerCartPole-v1:
   average_tau: 0.0005
   stored_state: True
   n_steps: 3
+  prioritized: True
   policy_kwargs: "dict(lstm_hidden_size=64, action_embedding_dim=16)"
 
 # MinAtar Breakout (pip install minatar) with flicker 0.5: a pixel POMDP that trains on a CPU.
