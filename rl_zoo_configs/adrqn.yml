@@ -66,8 +66,8 @@ CartPoleNoVel-v1:
 # CartPole-v1 with each observation blanked with probability 0.5 (registered by sb3_adrqn). The class defaults as
 # above plus prioritised sequence replay: final 473 +- 15 over 5 seeds at 50k steps, every seed stable, against the
 # defaults' 456 +- 39 (3 of 5 stable; 414 +- 82 with one-step targets, 188 +- 70 with zero-state windows as well).
-# The priorities draw the rare windows in which the pole nearly falls after many blank frames (docs/results.md,
-# "Why the greedy pole falls on flickering CartPole", "3-step returns" and "Stored state").
+# Likely why: the priorities draw the rare windows in which the pole nearly falls after many blank frames
+# (docs/results.md, "Why the greedy pole falls on flickering CartPole", "3-step returns" and "Stored state").
 FlickerCartPole-v1:
   env_wrapper:
     - sb3_adrqn.wrappers.PrevActionWrapper
