@@ -22,21 +22,13 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import torch as th
+from defaults_sweep import episode_end  # a sibling script, as when run: how a CartPole episode ended
 
 from sb3_adrqn.adrqn import ADRQN
 from sb3_adrqn.experiments.evaluation import load_model
 from sb3_adrqn.wrappers import FlickerObservation, PrevActionWrapper
 
 ENDS = ("angle", "position", "limit")
-#: CartPole-v1's cart position limit (``x_threshold``): beyond it the episode ends with the cart off the track.
-X_THRESHOLD = 2.4
-
-
-def episode_end(env: gym.Env, terminated: bool) -> str:
-    """``"limit"`` (truncated), ``"position"`` (the cart off the track) or ``"angle"`` (the pole fallen)."""
-    if not terminated:
-        return "limit"
-    return "position" if abs(float(env.unwrapped.state[0])) > X_THRESHOLD else "angle"  # type: ignore[attr-defined]
 
 
 def play(model: ADRQN, episodes: int, flicker: float, seed: int, window: int) -> dict[str, Any]:
@@ -64,12 +56,13 @@ def play(model: ADRQN, episodes: int, flicker: float, seed: int, window: int) ->
             obs, _, terminated, truncated, info = env.step(int(action[0]))
             length += 1
             if len(seen) == window:
-                fell = terminated and episode_end(env, terminated) == "angle"
-                steps[sum(seen)] += 1
-                falls[sum(seen)] += fell
+                blank = sum(seen)
+                steps[blank] += 1
+                falls[blank] += terminated and episode_end(env, truncated=False) == "angle"
             blanks.append(bool(info["obscured"]))
             if terminated or truncated:
-                ends[episode_end(env, terminated)] += 1
+                # A pole that falls on the time limit's last step counts as fallen (the sweep's "limit" is truncation).
+                ends[episode_end(env, truncated=not terminated)] += 1
                 returns.append(length)
                 break
         env.close()

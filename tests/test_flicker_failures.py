@@ -19,7 +19,11 @@ def _script():
     spec = importlib.util.spec_from_file_location("flicker_failures", ROOT / "benchmarks" / "flicker_failures.py")
     assert spec is not None and spec.loader is not None
     module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
+    sys.path.insert(0, str(ROOT / "benchmarks"))  # the script imports its sibling defaults_sweep, as when run
+    try:
+        spec.loader.exec_module(module)
+    finally:
+        sys.path.remove(str(ROOT / "benchmarks"))
     return module
 
 
@@ -34,10 +38,10 @@ def test_episode_end_tells_the_pole_from_the_cart_and_the_limit():
     env = gym.make("CartPole-v1")
     env.reset(seed=0)
     env.unwrapped.state = np.array([2.5, 0.0, 0.0, 0.0])
-    assert script.episode_end(env, terminated=True) == "position"
+    assert script.episode_end(env, truncated=False) == "position"
     env.unwrapped.state = np.array([0.1, 0.0, 0.3, 0.0])
-    assert script.episode_end(env, terminated=True) == "angle"
-    assert script.episode_end(env, terminated=False) == "limit"
+    assert script.episode_end(env, truncated=False) == "angle"
+    assert script.episode_end(env, truncated=True) == "limit"
 
 
 @pytest.mark.parametrize("flicker, bucket", [(0.0, 0), (1.0, 3)])
