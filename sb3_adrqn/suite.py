@@ -554,6 +554,17 @@ SINCE_THREE_STEP: tuple[Algo, ...] = (
         sequence_length=32,
         replay_buffer_kwargs={"episode_start_fraction": 0.5},
     ),
+    DRQN_DEFAULTS.variant(
+        "drqn_per",
+        "sb3_adrqn `DRQN`, library defaults plus prioritised sequence replay (`prioritized=True`, as `adrqn_per`)",
+        prioritized=True,
+    ),
+    DDRQN_DEFAULTS.variant(
+        "ddrqn_per",
+        "sb3_adrqn `DDRQN`, library defaults plus prioritised sequence replay (`prioritized=True`, as `adrqn_per`), "
+        "previous action through `PrevActionWrapper`",
+        prioritized=True,
+    ),
 )
 ALGOS: dict[str, Algo] = {
     algo.name: _one_step(algo)
@@ -1610,7 +1621,7 @@ def task_table(task: str, runs: list[dict[str, Any]], randoms: dict[str, float])
 PALETTE_GROUPS: tuple[tuple[str, int, str], ...] = (
     ("tab20, strong", 10, "-"),
     ("tab20b", 20, "--"),
-    ("tab20c", 20, "-."),
+    ("tab20c", 15, "-."),  # its three darker shades: the palest of blue, purple and grey come within 0.07
     ("tab20, light", 10, ":"),
 )
 
@@ -1628,8 +1639,9 @@ def _palette_slot(algo: str) -> tuple[int, int]:
 def algo_color(algo: str) -> tuple[float, float, float, float]:
     """
     The colour of ``algo`` in every figure: its place in :data:`ALGOS` picks one of matplotlib's ten strong ``tab20``
-    colours, then of ``tab20b`` and ``tab20c``, then of ``tab20``'s ten light shades (:data:`PALETTE_GROUPS`), so that
-    up to 60 algorithms never share a colour (``tab10`` has ten: the later algorithms used to share its last one).
+    colours, then of ``tab20b`` and of ``tab20c``'s three darker shades, then of ``tab20``'s ten light shades
+    (:data:`PALETTE_GROUPS`), so that up to 55 algorithms never share a colour (``tab10`` has ten: the later algorithms
+    used to share its last one).
     Colours of different groups can come close (``tab20c``'s first blue is nearly ``tab20``'s); :func:`algo_linestyle`
     tells them apart.
     """
