@@ -554,6 +554,14 @@ SINCE_THREE_STEP: tuple[Algo, ...] = (
         sequence_length=32,
         replay_buffer_kwargs={"episode_start_fraction": 0.5},
     ),
+    ADRQN_TMAZE.variant(
+        "adrqn_seq32_starts_per",
+        "`adrqn_seq32_starts` with prioritised sequence replay (`prioritized=True`): 32-step windows, half of each "
+        "batch from episode starts (weight 1), the other half drawn by priority",
+        sequence_length=32,
+        replay_buffer_kwargs={"episode_start_fraction": 0.5},
+        prioritized=True,
+    ),
     DRQN_DEFAULTS.variant(
         "drqn_per",
         "sb3_adrqn `DRQN`, library defaults plus prioritised sequence replay (`prioritized=True`, as `adrqn_per`)",

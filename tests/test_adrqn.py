@@ -17,7 +17,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_adrqn import ADRQN, DDRQN, DRQN, paper_hyperparameters
 from sb3_adrqn.adrqn.adrqn import LEGACY_DEFAULTS
-from sb3_adrqn.common.buffers import RecurrentSequenceReplayBuffer
+from sb3_adrqn.common.buffers import PrioritizedSequenceReplayBuffer, RecurrentSequenceReplayBuffer
 from sb3_adrqn.envs import make_flicker_env
 from sb3_adrqn.wrappers import FlickerObservation, PrevActionWrapper
 
@@ -409,10 +409,12 @@ def test_episode_start_fraction_reaches_the_buffer_and_a_loaded_buffer_samples_a
     uniform = ADRQN("MlpLstmPolicy", env, policy_kwargs=SMALL, sequence_length=8, **FAST)
     uniform.load_replay_buffer(tmp_path / "buffer")
     assert uniform.replay_buffer.episode_start_fraction == 0.0
-    with pytest.raises(ValueError, match="episode_start_fraction"):
-        ADRQN(
-            "MlpLstmPolicy", env, policy_kwargs=SMALL, prioritized=True, replay_buffer_kwargs=dict(episode_start_fraction=0.5)
-        )
+    # With prioritised replay too (the rest of each batch drawn by priority), into the prioritised buffer.
+    per = ADRQN("MlpLstmPolicy", env, policy_kwargs=SMALL, sequence_length=8, prioritized=True, seed=0, **kwargs)
+    assert type(per.replay_buffer) is PrioritizedSequenceReplayBuffer
+    assert per.replay_buffer.episode_start_fraction == 0.5
+    per.learn(300)
+    assert per._n_updates > 0
 
 
 def test_burn_in_training():

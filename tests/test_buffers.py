@@ -284,12 +284,16 @@ def test_errors():
     assert buffer.size() == 0  # rejected data is not stored
 
 
+@pytest.mark.parametrize("prioritized", [False, True])
 @pytest.mark.parametrize("n_envs,size,steps", [(1, 400, 300), (3, 600, 150), (2, 60, 500)])  # the last one wraps
-def test_episode_start_fraction_draws_windows_from_episode_starts(n_envs, size, steps):
+def test_episode_start_fraction_draws_windows_from_episode_starts(n_envs, size, steps, prioritized):
+    from sb3_adrqn.common.buffers import PrioritizedSequenceReplayBuffer
+
     rng = np.random.default_rng(5)
     np.random.seed(5)
     kwargs = dict(sequence_length=6, episode_start_fraction=0.5)
-    buffer = RecurrentSequenceReplayBuffer(size, OBS_SPACE, spaces.Discrete(N_ACTIONS), "cpu", n_envs, **kwargs)
+    buffer_class = PrioritizedSequenceReplayBuffer if prioritized else RecurrentSequenceReplayBuffer
+    buffer = buffer_class(size, OBS_SPACE, spaces.Discrete(N_ACTIONS), "cpu", n_envs, **kwargs)
     episode, step = fill(buffer, n_envs, steps, rng, max_len=15)
     samples = buffer.sample(2000)
     check_windows(samples, 6, (episode, step))  # still whole windows of one episode
@@ -324,10 +328,6 @@ def test_episode_start_fraction_default_and_errors():
     for bad in (-0.1, 1.5):
         with pytest.raises(ValueError, match="episode_start_fraction"):
             RecurrentSequenceReplayBuffer(200, OBS_SPACE, space, "cpu", 1, episode_start_fraction=bad)
-    from sb3_adrqn.common.buffers import PrioritizedSequenceReplayBuffer
-
-    with pytest.raises(ValueError, match="episode_start_fraction.*uniform replay"):
-        PrioritizedSequenceReplayBuffer(200, OBS_SPACE, space, "cpu", 1, episode_start_fraction=0.5)
     # One long running episode: no start but the first step; afterwards uniform windows fill the batch.
     long = RecurrentSequenceReplayBuffer(20, OBS_SPACE, space, "cpu", 1, sequence_length=4, episode_start_fraction=1.0)
     fill(long, 1, 50, rng, max_len=10_000)

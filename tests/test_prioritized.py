@@ -110,6 +110,41 @@ def test_priorities_change_sampling_frequencies_and_weights():
         make_buffer(alpha=-1.0)
 
 
+def test_episode_start_windows_beside_prioritised_ones():
+    # episode_start_fraction with prioritised replay: the first round(f·B) windows begin at an episode start, drawn
+    # uniformly among them, weight 1 (uncorrected, as in uniform replay); the rest are drawn by priority, their
+    # weights (P_min / P_i)^β over the prioritised part; every window's index can be given its priority back.
+    rng = np.random.default_rng(4)
+    np.random.seed(4)
+    buffer = PrioritizedSequenceReplayBuffer(
+        100, OBS_SPACE, spaces.Discrete(N_ACTIONS), "cpu", 2, sequence_length=5, alpha=1.0, episode_start_fraction=0.25
+    )
+    heads = fill(buffer, 2, 40, rng, max_len=12)
+    priorities = np.full(80, 1.0)
+    priorities[[13, 51]] = 40.0  # two starts hold about half of the mass
+    buffer.update_priorities(np.arange(80), priorities - buffer.eps)
+    firsts = set(buffer.episode_start_indices())
+    counts = np.zeros(80)
+    for _ in range(400):
+        samples = buffer.sample(16, beta=0.5)
+        check_windows(samples, 5, heads)
+        assert set(samples.indices[:4]) <= firsts and (samples.observations[:4, 0, 2] == 0).all()
+        np.testing.assert_array_equal(samples.weights[:4].numpy(), 1.0)
+        probs = priorities[samples.indices[4:]]
+        np.testing.assert_allclose(samples.weights[4:].numpy(), (probs.min() / probs) ** 0.5, rtol=1e-5)
+        counts += np.bincount(samples.indices[4:], minlength=80)
+    np.testing.assert_allclose(counts / counts.sum(), priorities / priorities.sum(), atol=0.01)
+    buffer.update_priorities(samples.indices, np.full(16, 2.0))  # the episode-start windows' too
+    np.testing.assert_allclose(buffer.priorities[samples.indices], 2.0 + buffer.eps)
+    # No episode start stored yet (one long running episode): the whole batch by priority.
+    long = PrioritizedSequenceReplayBuffer(
+        60, OBS_SPACE, spaces.Discrete(N_ACTIONS), "cpu", 1, sequence_length=5, episode_start_fraction=1.0
+    )
+    fill(long, 1, 80, rng, max_len=10_000)
+    assert long.full and long.episode_start_indices().size == 0
+    assert long.sample(8).weights.shape == (8,)
+
+
 def test_sequence_priorities_by_hand():
     td = th.tensor([[1.0, -3.0, 2.0, 100.0], [0.5, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0]])
     mask = th.tensor([[1.0, 1.0, 1.0, 0.0], [1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0]])  # padding is ignored

@@ -353,13 +353,21 @@ class RecurrentSequenceReplayBuffer(ReplayBuffer):
         else:
             starts = np.random.randint(0, self.pos, size=batch_size)
         env_indices = np.random.randint(0, self.n_envs, size=batch_size)
-        n_first = round(self.episode_start_fraction * batch_size)
-        if n_first > 0:
-            firsts = self.episode_start_indices()
-            if firsts.size > 0:  # none stored yet (one long running episode): every window stays uniform
-                picked = firsts[np.random.randint(0, firsts.size, size=n_first)]
-                starts[:n_first], env_indices[:n_first] = np.divmod(picked, self.n_envs)
+        firsts = self._draw_episode_starts(batch_size)
+        starts[: firsts.size], env_indices[: firsts.size] = np.divmod(firsts, self.n_envs)
         return self._get_windows(starts, env_indices, env)
+
+    def _draw_episode_starts(self, batch_size: int) -> np.ndarray:
+        """
+        The flat indices ``t * n_envs + env`` of the batch's ``round(episode_start_fraction * batch_size)`` windows
+        that begin at an episode start, drawn uniformly (with replacement) among the stored ones; none while no
+        episode start is stored yet (one long running episode), so that every window is drawn as usual.
+        """
+        n_first = round(self.episode_start_fraction * batch_size)
+        firsts = self.episode_start_indices() if n_first > 0 else np.zeros(0, dtype=np.int64)
+        if firsts.size == 0:
+            return firsts
+        return firsts[np.random.randint(0, firsts.size, size=n_first)]
 
     def episode_start_indices(self) -> np.ndarray:
         """
@@ -501,6 +509,12 @@ class PrioritizedSequenceReplayBuffer(RecurrentSequenceReplayBuffer):
     ``η·max|δ| + (1−η)·mean|δ|`` of each sampled window with :meth:`update_priorities`. Samples carry
     importance-sampling weights ``(P_min / P_i)^β`` (normalised by the batch maximum) and the flat start indices.
 
+    With ``episode_start_fraction = f > 0`` the first ``round(f·B)`` windows of each batch begin at a stored episode
+    start, drawn uniformly among them as in :class:`RecurrentSequenceReplayBuffer`, and the rest by priority. The
+    episode-start windows are a deliberate shift of the training distribution (uniform replay leaves it uncorrected
+    too): their importance-sampling weight is 1, the largest a prioritised window gets; their priorities are given
+    back like every other window's.
+
     Everything else (windows, masks, terminal observations, stored states) is as in
     :class:`RecurrentSequenceReplayBuffer`.
 
@@ -511,11 +525,6 @@ class PrioritizedSequenceReplayBuffer(RecurrentSequenceReplayBuffer):
 
     def __init__(self, *args: Any, alpha: float = 0.6, eps: float = 1e-6, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
-        if self.episode_start_fraction > 0:
-            raise ValueError(
-                f"episode_start_fraction={self.episode_start_fraction} is for uniform replay: prioritised replay draws "
-                "every window by its priority"
-            )
         if not alpha >= 0:
             raise ValueError(f"alpha (the priority exponent) must be >= 0, got {alpha}")
         if not eps > 0:
@@ -549,10 +558,13 @@ class PrioritizedSequenceReplayBuffer(RecurrentSequenceReplayBuffer):
         """
         if self.size() == 0:
             raise ValueError("Cannot sample from an empty replay buffer")
-        indices = self.priorities.sample(batch_size)
+        firsts = self._draw_episode_starts(batch_size)
+        weights = np.ones(batch_size)  # the episode-start windows' weight: uncorrected, as in uniform replay
+        indices = np.concatenate([firsts, self.priorities.sample(batch_size - firsts.size)]).astype(np.int64)
+        if firsts.size < batch_size:
+            probs = self.priorities[indices[firsts.size :]]
+            weights[firsts.size :] = (probs.min() / probs) ** beta  # (N P_i)^-β / max_j (N P_j)^-β over the batch
         starts, env_indices = np.divmod(indices, self.n_envs)
-        probs = self.priorities[indices]
-        weights = (probs.min() / probs) ** beta  # (N P_i)^-β / max_j (N P_j)^-β over the batch
         samples = self._get_windows(starts, env_indices, env)
         return samples._replace(weights=self.to_torch(weights.astype(np.float32)), indices=indices)
 
