@@ -255,8 +255,16 @@ def acting_speed(device: th.device, n_envs: int, steps_per_round: int, rounds: i
     eps = dict(exploration_initial_eps=0.1, exploration_final_eps=0.1, learning_starts=0, gradient_steps=0, train_freq=1)
     buffer_size = max(2_000, 24 * n_envs, 2 * steps_per_round)
     adrqn_env = make_flicker_atari_env(ENV_ID, n_envs=n_envs, seed=0, **vec)
-    adrqn = ADRQN(  # no weight average: DQN keeps none (0.3.0's class default would move one every step)
-        "CnnLstmPolicy", adrqn_env, buffer_size=buffer_size, sequence_length=10, average_tau=0.0, device=device, seed=0, **eps
+    adrqn = ADRQN(  # no weight average, uniform windows: as DQN (0.3.0's class defaults move an average every step)
+        "CnnLstmPolicy",
+        adrqn_env,
+        buffer_size=buffer_size,
+        sequence_length=10,
+        average_tau=0.0,
+        prioritized=False,
+        device=device,
+        seed=0,
+        **eps,
     )
     dqn_env = VecFrameStack(make_atari_env(ENV_ID, n_envs=n_envs, seed=0, **vec), n_stack=4)
     dqn = DQN("CnnPolicy", dqn_env, buffer_size=buffer_size, device=device, seed=0, **eps)

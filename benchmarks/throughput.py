@@ -82,9 +82,11 @@ def time_pair(full, bare, repeats):
 
 
 def adrqn_model(env, seq_len=10, batch=32, buffer_size=20_000, **kwargs):
-    # No weight average unless asked (0.3.0's class default keeps one): these measurements compare acting and updates
-    # with SB3's DQN, which keeps none, as they did before 0.3.0.
+    # No weight average and uniform windows unless asked (0.3.0's class defaults keep an average and prioritise the
+    # windows): these measurements compare acting and updates with SB3's DQN, which keeps none and samples uniformly,
+    # as they did before 0.3.0; the prioritised update is measured on its own row.
     kwargs.setdefault("average_tau", 0.0)
+    kwargs.setdefault("prioritized", False)
     return ADRQN(
         "CnnLstmPolicy",
         env,

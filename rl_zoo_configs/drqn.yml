@@ -32,6 +32,7 @@ atari:
   average_tau: 0.0  # greedy actions from the online network (the class default averages)
   stored_state: False  # zero-state windows, the paper's (the class default starts from the stored state)
   n_steps: 1  # one-step targets, the paper's (the class default uses 3-step returns)
+  prioritized: False  # uniform windows, the paper's (the class default prioritises them)
   policy_kwargs: "dict(optimizer_class=th.optim.Adadelta, optimizer_kwargs=dict(rho=0.95))"
 
 # CartPole without the velocity entries (the Zoo's CartPoleNoVel-v1): needs memory to balance.
@@ -52,6 +53,7 @@ CartPoleNoVel-v1:
   average_tau: 0.0005
   stored_state: True
   n_steps: 3
+  prioritized: True
   policy_kwargs: "dict(lstm_hidden_size=64, action_embedding_dim=16)"
 
 # CartPole-v1 with each observation blanked with probability 0.5 (registered by sb3_adrqn).
@@ -72,6 +74,7 @@ FlickerCartPole-v1:
   average_tau: 0.0005
   stored_state: True
   n_steps: 3
+  prioritized: True
   policy_kwargs: "dict(lstm_hidden_size=64, action_embedding_dim=16)"
 
 # MinAtar Breakout (pip install minatar) with flicker 0.5: a pixel POMDP that trains on a CPU.
@@ -96,4 +99,5 @@ MinAtar/Breakout-v1:
   average_tau: 0.0  # as measured (greedy actions from the online network)
   stored_state: False  # as measured (zero-state windows)
   n_steps: 1  # as measured (one-step targets)
+  prioritized: False  # as measured (uniform windows)
   policy_kwargs: "dict(features_extractor_kwargs=dict(conv_layers=[(16, 3, 1)]), lstm_hidden_size=128, action_embedding_dim=32)"

@@ -319,6 +319,7 @@ DEFAULTS_0_2: dict[str, Any] = dict(
     average_tau=0.0,
     stored_state=False,
     n_steps=1,
+    prioritized=False,
 )
 #: Windows unrolled from a zero state, the paper's and the class default until stored state replaced it: the entries
 #: measured before keep it, so that their records stay what they rerun.
@@ -326,7 +327,11 @@ ZERO_STATE: dict[str, Any] = dict(stored_state=False)
 #: One-step targets, the class default until 3-step returns replaced it: every sb3_adrqn entry measured before keeps
 #: them (:func:`_one_step`), so that its records stay what it reruns.
 ONE_STEP: dict[str, Any] = dict(n_steps=1)
-#: The entries that measure today's class defaults (3-step returns): :func:`_one_step` leaves them as they are.
+#: Uniform windows, the class default until prioritised sequence replay replaced it: every sb3_adrqn entry measured
+#: before keeps them (:func:`_uniform`), so that its records stay what it reruns.
+UNIFORM: dict[str, Any] = dict(prioritized=False)
+#: The entries that measure today's class defaults (3-step returns, prioritised replay): :func:`_one_step` and
+#: :func:`_uniform` leave them as they are.
 CURRENT_DEFAULTS = ("adrqn", "drqn", "ddrqn")
 
 
@@ -427,6 +432,19 @@ ADRQN_EPISODES = ADRQN_TMAZE.variant(
     replay_buffer_kwargs={"episode_start_fraction": 0.5},
     **ZERO_STATE,
 )
+
+
+def _uniform(algo: Algo) -> Algo:
+    """
+    ``algo`` with uniform windows (``UNIFORM``) when it is an sb3_adrqn entry measured before prioritised replay became
+    the class default: all but ``CURRENT_DEFAULTS`` and those that choose ``prioritized`` themselves (the entries
+    defined since, :data:`SINCE_PRIORITIZED`, do not pass through it).
+    """
+    if algo.model_class is None or algo.name in CURRENT_DEFAULTS or "prioritized" in algo.kwargs:
+        return algo
+    return replace(
+        algo, description=f"{algo.description}; uniform windows (`prioritized=False`)", kwargs={**algo.kwargs, **UNIFORM}
+    )
 
 
 def _one_step(algo: Algo) -> Algo:
@@ -535,13 +553,6 @@ SINCE_THREE_STEP: tuple[Algo, ...] = (
         gradient_steps=64,
     ),
     ADRQN_DEFAULTS.variant(
-        "adrqn_per",
-        "sb3_adrqn `ADRQN`, library defaults plus prioritised sequence replay (`prioritized=True`: windows drawn by "
-        "their TD errors), aimed at the rare stretches of dense blank frames in which the greedy pole falls on "
-        "flickering CartPole",
-        prioritized=True,
-    ),
-    ADRQN_DEFAULTS.variant(
         "adrqn_lstm128",
         "sb3_adrqn `ADRQN`, library defaults but a 128-unit LSTM (`policy_kwargs=dict(lstm_hidden_size=128)`), for a "
         "more precise dead reckoning across blank frames",
@@ -562,20 +573,32 @@ SINCE_THREE_STEP: tuple[Algo, ...] = (
         replay_buffer_kwargs={"episode_start_fraction": 0.5},
         prioritized=True,
     ),
+)
+#: Entries defined since prioritised replay became the class default: they measure on top of today's defaults, as they
+#: are (not through :func:`_uniform`). The ``*_uniform`` entries run the defaults before (uniform windows); the runs
+#: of ``adrqn_per``, ``drqn_per`` and ``ddrqn_per``, which measured today's defaults before they were, are the records
+#: of ``adrqn``, ``drqn`` and ``ddrqn`` (renamed, ``"renamed_from"`` kept).
+SINCE_PRIORITIZED: tuple[Algo, ...] = (
+    ADRQN_DEFAULTS.variant(
+        "adrqn_uniform",
+        "sb3_adrqn `ADRQN`, library defaults but uniform windows (`prioritized=False`: the class default until "
+        "prioritised replay), previous action through `PrevActionWrapper`",
+        **UNIFORM,
+    ),
     DRQN_DEFAULTS.variant(
-        "drqn_per",
-        "sb3_adrqn `DRQN`, library defaults plus prioritised sequence replay (`prioritized=True`, as `adrqn_per`)",
-        prioritized=True,
+        "drqn_uniform",
+        "sb3_adrqn `DRQN`, library defaults but uniform windows (`prioritized=False`, as `adrqn_uniform`)",
+        **UNIFORM,
     ),
     DDRQN_DEFAULTS.variant(
-        "ddrqn_per",
-        "sb3_adrqn `DDRQN`, library defaults plus prioritised sequence replay (`prioritized=True`, as `adrqn_per`), "
-        "previous action through `PrevActionWrapper`",
-        prioritized=True,
+        "ddrqn_uniform",
+        "sb3_adrqn `DDRQN`, library defaults but uniform windows (`prioritized=False`, as `adrqn_uniform`), previous "
+        "action through `PrevActionWrapper`",
+        **UNIFORM,
     ),
 )
 ALGOS: dict[str, Algo] = {
-    algo.name: _one_step(algo)
+    algo.name: _uniform(_one_step(algo))
     for algo in (
         ADRQN_DEFAULTS,
         ADRQN_DEFAULTS.variant(
@@ -732,7 +755,8 @@ ALGOS: dict[str, Algo] = {
         Algo("dqn", "SB3 `DQN`, library defaults, no frame stack (memoryless)"),
         Algo("dqn_stack4", "SB3 `DQN`, library defaults, `VecFrameStack(n_stack=4)`", frame_stack=4),
     )
-} | {algo.name: algo for algo in SINCE_THREE_STEP}
+} | {algo.name: _uniform(algo) for algo in SINCE_THREE_STEP}
+ALGOS.update((algo.name, algo) for algo in SINCE_PRIORITIZED)  # as they are: measured on today's defaults
 #: Pairs ``(X, Y)`` whose probability of improvement P(X > Y) the report gives.
 IMPROVEMENT_PAIRS = (
     ("adrqn", "drqn"),
@@ -741,11 +765,14 @@ IMPROVEMENT_PAIRS = (
     ("adrqn", "rppo_zoo"),
     ("adrqn", "adrqn_0.2"),
     ("adrqn_dq", "adrqn"),
+    ("adrqn", "adrqn_uniform"),
+    ("drqn", "drqn_uniform"),
+    ("ddrqn", "ddrqn_uniform"),
     ("adrqn", "adrqn_n1"),
     ("drqn", "drqn_n1"),
     ("ddrqn", "ddrqn_n1"),
-    ("adrqn_munchausen", "adrqn"),
-    ("adrqn_seq32", "adrqn"),
+    ("adrqn_munchausen", "adrqn_uniform"),
+    ("adrqn_seq32", "adrqn_uniform"),
     ("adrqn_ln", "adrqn"),
     ("drqn_ln", "drqn"),
     ("ddrqn", "ddrqn_noln"),

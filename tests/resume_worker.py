@@ -37,9 +37,10 @@ KWARGS = dict(
     seed=3,
     device="cpu",
 )
-# learn(N) then learn(M) anneals ε over N, then over N + M (SB3's schedules follow each call's total): a constant ε
-# makes the two-call run comparable with a single learn(N + M). A checkpoint of one call continues its schedule.
-CONSTANT_EPS = dict(KWARGS, exploration_initial_eps=0.1, exploration_final_eps=0.1)
+# learn(N) then learn(M) anneals ε over N, then over N + M (SB3's schedules follow each call's total), and so does
+# the importance-sampling exponent β of prioritised replay (the default): a constant ε and β (β from 1 to 1) make the
+# two-call run comparable with a single learn(N + M). A checkpoint of one call continues its schedules.
+CONSTANT_EPS = dict(KWARGS, exploration_initial_eps=0.1, exploration_final_eps=0.1, priority_beta=1.0)
 TOTAL = 1200  # transitions (600 steps of the 2-env VecEnv)
 
 

@@ -236,6 +236,9 @@ def test_class_defaults_serve_small_pomdps():
     assert model.train_freq.frequency == 256 and model.gradient_steps == 128 and model.batch_size == 64
     assert model.exploration_fraction == 0.2 and model.exploration_final_eps == 0.02
     assert model.average_tau == 0.0005 and not model.munchausen
+    # Windows drawn by prioritised replay (R2D2's), α 0.6, β annealed from 0.4.
+    assert model.prioritized and type(model.replay_buffer) is PrioritizedSequenceReplayBuffer
+    assert (model.priority_alpha, model.priority_beta) == (0.6, 0.4)
 
 
 @pytest.mark.parametrize("name", sorted(LEGACY_DEFAULTS))
@@ -274,6 +277,7 @@ def test_double_q_target_uses_online_argmax_and_target_values():
         value_rescaling=False,
         learning_rate=0.0,
         stored_state=False,  # windows from zeros, as the recomputation below starts them
+        prioritized=False,  # every window weighs alike, as in the recomputation below
         seed=0,
         **FAST,
     )

@@ -175,7 +175,7 @@ def test_adrqn_prioritized_training_updates_priorities(tmp_path):
     model.save_replay_buffer(tmp_path / "buffer.pkl")
     model.load_replay_buffer(tmp_path / "buffer.pkl")
     assert isinstance(model.replay_buffer, PrioritizedSequenceReplayBuffer)
-    uniform = ADRQN("MlpLstmPolicy", env, policy_kwargs=SMALL, **FAST)
+    uniform = ADRQN("MlpLstmPolicy", env, policy_kwargs=SMALL, prioritized=False, **FAST)
     with pytest.raises(ValueError, match="prioritized"):
         uniform.load_replay_buffer(tmp_path / "buffer.pkl")
 
@@ -222,7 +222,11 @@ def test_prioritized_argument_errors():
     with pytest.raises(ValueError, match="contradicts prioritized"):
         ADRQN("MlpLstmPolicy", env, prioritized=True, replay_buffer_class=RecurrentSequenceReplayBuffer)
     with pytest.raises(ValueError, match="contradicts prioritized"):
-        ADRQN("MlpLstmPolicy", env, replay_buffer_class=PrioritizedSequenceReplayBuffer)
+        ADRQN("MlpLstmPolicy", env, prioritized=False, replay_buffer_class=PrioritizedSequenceReplayBuffer)
+    # Prioritised replay is the default: a uniform buffer class alone is refused, with the way out in the message.
+    with pytest.raises(ValueError, match="give prioritized=False"):
+        ADRQN("MlpLstmPolicy", env, replay_buffer_class=RecurrentSequenceReplayBuffer)
+    assert ADRQN("MlpLstmPolicy", env, prioritized=False, replay_buffer_class=RecurrentSequenceReplayBuffer).replay_buffer
     with pytest.raises(ValueError, match="priority_alpha"):
         ADRQN("MlpLstmPolicy", env, prioritized=True, priority_alpha=-0.1)
     with pytest.raises(ValueError, match="priority_beta"):

@@ -397,25 +397,42 @@ def test_algo_settings_name_the_class_its_defaults_and_the_entry():
     json.dumps(suite.run_config("TMaze-v0", "adrqn", 0))  # plain JSON, as done.json holds it
 
 
+def test_entries_measured_before_prioritised_replay_keep_uniform_windows():
+    # As with 3-step returns below: the entries measured before the default moved on keep what they measured.
+    for name, algo in suite.ALGOS.items():
+        if algo.model_class is None or name in suite.CURRENT_DEFAULTS:
+            assert "prioritized" not in algo.kwargs
+        elif name not in {a.name for a in suite.SINCE_PRIORITIZED}:
+            assert algo.kwargs["prioritized"] in (False, True), name
+    assert suite.ALGOS["adrqn_uniform"].kwargs == {"prioritized": False}
+    assert suite.ALGOS["adrqn_munchausen"].kwargs == {"munchausen": True, "prioritized": False}
+    assert "uniform windows" in suite.ALGOS["adrqn_munchausen"].description
+    assert suite.ALGOS["adrqn_n1"].kwargs == {"n_steps": 1, "prioritized": False}
+    assert suite.ALGOS["adrqn_window32_per"].kwargs["prioritized"] is True  # chose it itself: as it was
+    assert "adrqn_per" not in suite.ALGOS  # today's defaults: its records are those of adrqn
+    assert suite.algo_settings("adrqn")["defaults"]["prioritized"] is True
+    assert suite.algo_settings("adrqn_uniform")["kwargs"] == {"prioritized": False}
+
+
 def test_entries_measured_before_three_step_returns_keep_one_step_targets():
     # A class default that moves on must not change what an entry's committed records measured.
     for name, algo in suite.ALGOS.items():
         if algo.model_class is None:
             assert "n_steps" not in algo.kwargs
-        elif name in suite.CURRENT_DEFAULTS or algo in suite.SINCE_THREE_STEP:
+        elif name in suite.CURRENT_DEFAULTS or name in {a.name for a in suite.SINCE_THREE_STEP + suite.SINCE_PRIORITIZED}:
             assert "n_steps" not in algo.kwargs  # today's class default
         else:
             assert algo.kwargs["n_steps"] in (1, 3), name
-    assert suite.ALGOS["adrqn_zero_state"].kwargs == {"stored_state": False, "n_steps": 1}
-    assert suite.ALGOS["adrqn_n1"].kwargs == {"n_steps": 1} and "n_steps=1" in suite.ALGOS["adrqn_n1"].description
+    assert suite.ALGOS["adrqn_zero_state"].kwargs == {"stored_state": False, "n_steps": 1, "prioritized": False}
+    assert suite.ALGOS["adrqn_n1"].kwargs["n_steps"] == 1 and "n_steps=1" in suite.ALGOS["adrqn_n1"].description
     assert "one-step targets" in suite.ALGOS["adrqn_dq"].description
     assert suite.DEFAULTS_0_2["n_steps"] == 1
     # Entries defined since then measure on top of today's defaults (adrqn_munchausen once got one-step targets).
-    assert suite.ALGOS["adrqn_munchausen"].kwargs == {"munchausen": True}
+    assert suite.ALGOS["adrqn_munchausen"].kwargs["munchausen"] and "n_steps" not in suite.ALGOS["adrqn_munchausen"].kwargs
     assert "one-step" not in suite.ALGOS["adrqn_munchausen"].description
     # The settings a run records (and a rerun compares) name both, so the runs made before are redone, not reused.
     assert suite.algo_settings("adrqn")["defaults"]["n_steps"] == 3
-    assert suite.algo_settings("adrqn_n1")["kwargs"] == {"n_steps": 1}
+    assert suite.algo_settings("adrqn_n1")["kwargs"] == {"n_steps": 1, "prioritized": False}
 
 
 def test_every_algorithm_has_a_colour_of_its_own():

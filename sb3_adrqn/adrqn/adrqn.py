@@ -121,9 +121,10 @@ def _default_extractor_class(policy_class: type[BasePolicy]) -> type | None:
 
 
 #: Attributes whose class default changed after models were saved without them: loading a file that lacks one gives
-#: it the value it behaved with (0.3.0 made ``average_tau=0.0005``, ``stored_state=True`` and ``n_steps=3`` the
-#: defaults; a file without them keeps no average, zero-state windows and one-step targets).
-LEGACY_DEFAULTS: dict[str, Any] = {"average_tau": 0.0, "stored_state": False, "n_steps": 1}
+#: it the value it behaved with (0.3.0 made ``average_tau=0.0005``, ``stored_state=True``, ``n_steps=3`` and
+#: ``prioritized=True`` the defaults; a file without them keeps no average, zero-state windows, one-step targets and
+#: uniform replay).
+LEGACY_DEFAULTS: dict[str, Any] = {"average_tau": 0.0, "stored_state": False, "n_steps": 1, "prioritized": False}
 
 
 class ADRQN(DQN):
@@ -139,7 +140,8 @@ class ADRQN(DQN):
 
     Paper: https://arxiv.org/abs/1704.07978. The defaults serve small vector POMDPs (flickering CartPole-sized tasks on
     a CPU: Adam 1e-3, a 50k buffer, learning after 1k steps, updates in phases of 128 gradient steps on 64 windows
-    every 256 steps against a target copied once per phase, windows started from the stored acting-time state, ε to
+    every 256 steps against a target copied once per phase, windows drawn by prioritised replay and started from the
+    stored acting-time state, ε to
     0.02 over 20% of training, greedy actions from a Polyak average of the weights, a 64-unit LSTM and a 16-unit
     action embedding for vector observations, and for DDRQN layer normalisation before the Q head; see docs/adrqn.md,
     "Parameters"); the paper's own settings are :func:`paper_hyperparameters`.
@@ -203,7 +205,9 @@ class ADRQN(DQN):
     :param prioritized: Prioritised sequence replay (R2D2): windows are sampled in proportion to
         ``priority^priority_alpha`` (a :class:`~sb3_adrqn.common.buffers.PrioritizedSequenceReplayBuffer`), the loss
         is weighted by importance-sampling weights and each sampled window's priority becomes
-        ``η·max|δ| + (1−η)·mean|δ|`` of its TD errors after the update. Off by default (the paper samples uniformly).
+        ``η·max|δ| + (1−η)·mean|δ|`` of its TD errors after the update. On by default (on the small POMDPs it removed
+        most of the late pole falls on flickering CartPole and steadied flickering Acrobot, docs/results.md); off:
+        uniform windows, the paper's (``paper_hyperparameters``).
     :param priority_alpha: Priority exponent ``α`` of prioritised replay (0.6 as in PER; R2D2 uses 0.9).
     :param priority_beta: Initial importance-sampling exponent ``β``, annealed linearly to 1 over training.
     :param priority_eta: ``η`` of the window priority (0.9 as in R2D2).
@@ -273,7 +277,7 @@ class ADRQN(DQN):
         burn_in: int = 0,
         n_steps: int = 3,
         stored_state: bool = True,
-        prioritized: bool = False,
+        prioritized: bool = True,
         priority_alpha: float = 0.6,
         priority_beta: float = 0.4,
         priority_eta: float = 0.9,
@@ -410,7 +414,8 @@ class ADRQN(DQN):
         if issubclass(self.replay_buffer_class, PrioritizedSequenceReplayBuffer) != self.prioritized:
             raise ValueError(
                 f"replay_buffer_class={self.replay_buffer_class.__name__} contradicts prioritized={self.prioritized}: "
-                "prioritised replay needs a PrioritizedSequenceReplayBuffer and prioritized=True together"
+                "prioritised replay needs a PrioritizedSequenceReplayBuffer and prioritized=True together (prioritised "
+                "replay is on by default: give prioritized=False with a uniform buffer class)"
             )
         if self.prioritized:
             if self.replay_buffer_kwargs.get("alpha", self.priority_alpha) != self.priority_alpha:

@@ -19,6 +19,7 @@ VECTOR_DEFAULTS: dict[str, Any] = dict(
     average_tau=0.0005,
     stored_state=True,
     n_steps=3,
+    prioritized=True,
     policy_kwargs=dict(lstm_hidden_size=64, action_embedding_dim=16),
 )
 #: Defaults for MinAtar (10×10 frames): one 3×3 convolution, a 128-unit LSTM.
@@ -35,6 +36,7 @@ MINATAR_DEFAULTS: dict[str, Any] = dict(
     average_tau=0.0,  # greedy actions from the online network, as these defaults were measured (before 0.3.0)
     stored_state=False,  # zero-state windows, as measured
     n_steps=1,  # one-step targets, as measured
+    prioritized=False,  # uniform windows, as measured
     policy_kwargs=dict(
         features_extractor_kwargs=dict(conv_layers=[(16, 3, 1)]), lstm_hidden_size=128, action_embedding_dim=32
     ),
@@ -53,6 +55,7 @@ ATARI_DEFAULTS: dict[str, Any] = dict(
     average_tau=0.0,  # greedy actions from the online network, as these defaults were measured (before 0.3.0)
     stored_state=False,  # zero-state windows, as measured
     n_steps=1,  # one-step targets, as measured
+    prioritized=False,  # uniform windows, as measured
     policy_kwargs=dict(lstm_hidden_size=512, action_embedding_dim=512),
 )
 
