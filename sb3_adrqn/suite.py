@@ -457,8 +457,9 @@ def _one_step(algo: Algo) -> Algo:
     return replace(algo, description=f"{algo.description}; one-step targets (`n_steps=1`)", kwargs={**algo.kwargs, **ONE_STEP})
 
 
-#: Entries defined since 3-step returns became the class default: they measure on top of today's defaults, as they
-#: are (not through :func:`_one_step`).
+#: Entries defined since 3-step returns became the class default and before prioritised replay did: they measure on
+#: top of those defaults (not through :func:`_one_step`, through :func:`_uniform`). New entries go into
+#: :data:`SINCE_PRIORITIZED`.
 SINCE_THREE_STEP: tuple[Algo, ...] = (
     ADRQN_DEFAULTS.variant(
         "adrqn_munchausen",

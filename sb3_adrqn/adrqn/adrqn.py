@@ -164,7 +164,8 @@ class ADRQN(DQN):
     :param gradient_steps: How many gradient steps to do after each rollout (``-1``: as many as env steps; 128 by
         default, half an update per env step)
     :param replay_buffer_class: Replay buffer class (a :class:`RecurrentSequenceReplayBuffer` subclass);
-        ``None`` selects ``RecurrentSequenceReplayBuffer``.
+        ``None`` selects ``PrioritizedSequenceReplayBuffer`` (``RecurrentSequenceReplayBuffer`` with
+        ``prioritized=False``). A uniform class needs ``prioritized=False``, a prioritised one ``prioritized=True``.
     :param replay_buffer_kwargs: Keyword arguments to pass to the replay buffer on creation, e.g.
         ``dict(episode_start_fraction=0.5)``: half of each batch from windows that begin at an episode's first step
         (:class:`~sb3_adrqn.common.buffers.RecurrentSequenceReplayBuffer`; with a ``sequence_length`` as long as the
@@ -414,8 +415,12 @@ class ADRQN(DQN):
         if issubclass(self.replay_buffer_class, PrioritizedSequenceReplayBuffer) != self.prioritized:
             raise ValueError(
                 f"replay_buffer_class={self.replay_buffer_class.__name__} contradicts prioritized={self.prioritized}: "
-                "prioritised replay needs a PrioritizedSequenceReplayBuffer and prioritized=True together (prioritised "
-                "replay is on by default: give prioritized=False with a uniform buffer class)"
+                "prioritised replay needs a PrioritizedSequenceReplayBuffer and prioritized=True together "
+                + (
+                    "(prioritised replay is on by default: give prioritized=False with a uniform buffer class)"
+                    if self.prioritized
+                    else "(pass prioritized=True, or leave replay_buffer_class out for uniform replay)"
+                )
             )
         if self.prioritized:
             if self.replay_buffer_kwargs.get("alpha", self.priority_alpha) != self.priority_alpha:
