@@ -434,27 +434,33 @@ ADRQN_EPISODES = ADRQN_TMAZE.variant(
 )
 
 
+def _as_measured(algo: Algo, setting: dict[str, Any], words: str) -> Algo:
+    """
+    ``algo`` with ``setting``, a class default of its time that has moved on since (``ONE_STEP``, ``UNIFORM``), when it
+    is an sb3_adrqn entry measured before the move: all but ``CURRENT_DEFAULTS`` and those that choose the setting
+    themselves. ``words`` say it in the description.
+    """
+    (name,) = setting
+    if algo.model_class is None or algo.name in CURRENT_DEFAULTS or name in algo.kwargs:
+        return algo
+    return replace(algo, description=f"{algo.description}; {words}", kwargs={**algo.kwargs, **setting})
+
+
 def _uniform(algo: Algo) -> Algo:
     """
     ``algo`` with uniform windows (``UNIFORM``) when it is an sb3_adrqn entry measured before prioritised replay became
-    the class default: all but ``CURRENT_DEFAULTS`` and those that choose ``prioritized`` themselves (the entries
-    defined since, :data:`SINCE_PRIORITIZED`, do not pass through it).
+    the class default (:func:`_as_measured`; the entries defined since, :data:`SINCE_PRIORITIZED`, do not pass
+    through it).
     """
-    if algo.model_class is None or algo.name in CURRENT_DEFAULTS or "prioritized" in algo.kwargs:
-        return algo
-    return replace(
-        algo, description=f"{algo.description}; uniform windows (`prioritized=False`)", kwargs={**algo.kwargs, **UNIFORM}
-    )
+    return _as_measured(algo, UNIFORM, "uniform windows (`prioritized=False`)")
 
 
 def _one_step(algo: Algo) -> Algo:
     """
     ``algo`` with one-step targets (``ONE_STEP``) when it is an sb3_adrqn entry measured before 3-step returns became
-    the class default: all but ``CURRENT_DEFAULTS`` and those that choose ``n_steps`` themselves.
+    the class default (:func:`_as_measured`).
     """
-    if algo.model_class is None or algo.name in CURRENT_DEFAULTS or "n_steps" in algo.kwargs:
-        return algo
-    return replace(algo, description=f"{algo.description}; one-step targets (`n_steps=1`)", kwargs={**algo.kwargs, **ONE_STEP})
+    return _as_measured(algo, ONE_STEP, "one-step targets (`n_steps=1`)")
 
 
 #: Entries defined since 3-step returns became the class default and before prioritised replay did: they measure on
