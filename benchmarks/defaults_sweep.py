@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import copy
+import inspect
 import json
 import time
 from collections import defaultdict
@@ -33,6 +34,16 @@ ENVS = ("CartPoleNoVel-v1", "FlickerCartPole-v1")
 #: The candidates: keyword arguments on top of the 0.2.0 class defaults (``DEFAULTS_0_2``). ``"lin_<x>"`` learning rates decay linearly to 0.
 #: The "fqi" schedules train in phases (``gradient_steps`` updates every ``train_freq`` steps) against a target copied
 #: once per phase, like the RL Zoo's tuned DQN/QR-DQN CartPole entries ("zoo" is their schedule).
+
+
+def _class_defaults(names: dict[str, Any]) -> dict[str, Any]:
+    """The class defaults of ``ADRQN`` today for the keyword arguments ``names`` (read from its signature)."""
+    from sb3_adrqn import ADRQN
+
+    parameters = inspect.signature(ADRQN.__init__).parameters
+    return {name: parameters[name].default for name in names}
+
+
 CONFIGS: dict[str, dict[str, Any]] = {
     "base": {},
     # The class defaults of 0.3.0, chosen from this sweep and the suite: updates in phases and the weight average.
@@ -138,6 +149,9 @@ CONFIGS.update(
         # falls in 200 steps and one that never falls shrink to about 0.7), where the cart-centring gaps lie.
         "0.3-noresc": {**CONFIGS["defaults-0.3"], "value_rescaling": False},
         "0.3-noresc-mse": {**CONFIGS["defaults-0.3"], "value_rescaling": False, "loss": "mse"},
+        # Today's class defaults (every setting that 0.2.0's differ in, read from ADRQN's signature): on the fully
+        # observed CartPole-v1 beside CartPoleNoVel-v1, how much of CartPoleNoVel's slow climb to 500 is the memory's.
+        "today": _class_defaults(DEFAULTS_0_2),
         "dqn-zoo": {"_algo": "dqn", "_zoo_entry": list(ZOO_DQN_ENTRY)},
         "dqn-zoo-64": {"_algo": "dqn", "_zoo_entry": list(ZOO_DQN_ENTRY), "policy_kwargs": {"net_arch": [64]}},
         # A hand-made memory for flickering CartPole: a blank frame is replaced by the last frame seen (a memoryless
@@ -391,8 +405,8 @@ def table(rows: list[dict[str, Any]]) -> str:
             curve = {"curve": averaged, "final": averaged[-1], "best": max(averaged), "last3": float(np.mean(averaged[-3:]))}
             groups[(f"{row['name']}, Polyak average τ = {tau}", row["env"])].append({**row, **curve})
     lines = [
-        "| candidate | task | seeds | final | last 3 evals | best | largest fall | wall s |",
-        "|---|---|---|---|---|---|---|---|",
+        "| candidate | task | seeds | final | last 3 evals | best | largest fall | first eval at 500: by 30k, median | wall s |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for (name, env), group in sorted(groups.items()):
 
@@ -401,7 +415,7 @@ def table(rows: list[dict[str, Any]]) -> str:
 
         lines.append(
             f"| {name} | {env} | {len(group)} | {mean('final'):.0f} | {mean('last3'):.0f} | {mean('best'):.0f} | "
-            f"{np.mean([largest_fall(r['curve']) for r in group]):.0f} | {mean('wall'):.0f} |"
+            f"{np.mean([largest_fall(r['curve']) for r in group]):.0f} | {first_at_max(group)} | {mean('wall'):.0f} |"
         )
     return "\n".join(lines)
 
@@ -443,6 +457,20 @@ def diagnosis_table(rows: list[dict[str, Any]]) -> str:
             lines.append(f"| {label} | " + " | ".join(values) + " |")
         lines.append("")
     return "\n".join(lines)
+
+
+def first_at_max(group: list[dict[str, Any]], by: int = 30_000, top: float = 500.0) -> str:
+    """How many seeds' curves first reach ``top`` by ``by`` steps, and the median step of the first (``—``: never)."""
+    firsts = []
+    for row in group:
+        freq = row.get("eval_freq") or 5_000  # rows written before eval_freq was recorded used the default
+        firsts.append(next(((i + 1) * freq for i, score in enumerate(row["curve"]) if score >= top), None))
+    reached = sorted(step for step in firsts if step is not None)
+    # The median over all seeds, a seed that never reaches it counting as later than any that does.
+    order = reached + [None] * (len(firsts) - len(reached))
+    median = order[(len(order) - 1) // 2] if order else None
+    median_text = "—" if median is None else f"{median / 1000:g}k"
+    return f"{sum(step <= by for step in reached)}/{len(firsts)}, {median_text}"
 
 
 def largest_fall(curve: list[float]) -> float:

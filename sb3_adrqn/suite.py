@@ -603,6 +603,25 @@ SINCE_PRIORITIZED: tuple[Algo, ...] = (
         "action through `PrevActionWrapper`",
         **UNIFORM,
     ),
+    ADRQN_DEFAULTS.variant(
+        "adrqn_lr2e3",
+        "sb3_adrqn `ADRQN`, library defaults but twice the learning rate (`learning_rate=2e-3`, about the RL Zoo's "
+        "tuned DQN on CartPole-v1), previous action through `PrevActionWrapper`",
+        learning_rate=2e-3,
+    ),
+    ADRQN_DEFAULTS.variant(
+        "adrqn_explore10",
+        "sb3_adrqn `ADRQN`, library defaults but ε annealed over the first 10% of the budget "
+        "(`exploration_fraction=0.1`, half the defaults' 0.2), previous action through `PrevActionWrapper`",
+        exploration_fraction=0.1,
+    ),
+    ADRQN_DEFAULTS.variant(
+        "adrqn_layer_norm",
+        "sb3_adrqn `ADRQN`, library defaults plus layer normalisation of the LSTM output before the Q head "
+        "(`policy_kwargs=dict(layer_norm=True)`; `adrqn_ln` measures it on the defaults of 2026-12-15), previous "
+        "action through `PrevActionWrapper`",
+        policy_kwargs={"layer_norm": True},
+    ),
 )
 ALGOS: dict[str, Algo] = {
     algo.name: _uniform(_one_step(algo))

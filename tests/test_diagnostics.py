@@ -66,3 +66,28 @@ def test_policy_change_is_zero_for_an_unchanged_model_and_counts_flipped_actions
     flipped = before[:, ::-1].copy()  # every greedy action the other one (where the two values differ)
     expected = float(np.mean(before[:, 0] != before[:, 1]))
     assert sweep.policy_change(model, record, flipped)["churn"] == pytest.approx(expected)
+
+
+def test_first_at_max_counts_the_seeds_that_reach_500_by_30k_and_their_median(sweep):
+    rows = [
+        {"curve": [100, 500, 200], "eval_freq": 10_000},  # first at 20k
+        {"curve": [100, 200, 300, 500], "eval_freq": 10_000},  # first at 40k: after 30k
+        {"curve": [100, 200, 300], "eval_freq": 10_000},  # never
+        {"curve": [500, 100]},  # a row written before eval_freq was recorded: the 5k default, first at 5k
+    ]
+    # Sorted 5k, 20k, 40k, never: the median of four is the lower middle one, 20k.
+    assert sweep.first_at_max(rows) == "2/4, 20k"
+    assert sweep.first_at_max(rows[2:3]) == "0/1, —"  # never reached: no median step
+    assert sweep.first_at_max(rows[1:3]) == "0/2, 40k"
+
+
+def test_today_config_spells_out_the_class_defaults_that_0_2_0_differs_in(sweep):
+    import inspect
+
+    from sb3_adrqn import ADRQN
+
+    today = sweep.CONFIGS["today"]
+    assert set(today) == set(sweep.DEFAULTS_0_2)
+    defaults = inspect.signature(ADRQN.__init__).parameters
+    assert all(today[name] == defaults[name].default for name in today)
+    assert today["prioritized"] is True and today["n_steps"] == 3  # today's, not 0.2.0's
