@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import copy
-import inspect
 import json
 import time
 from collections import defaultdict
@@ -27,23 +26,13 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from sb3_adrqn.suite import DEFAULTS_0_2, ZOO_DQN_ENTRY, Job, run_jobs, zoo_hyperparams, zoo_schedule
+from sb3_adrqn.suite import DEFAULTS_0_2, ZOO_DQN_ENTRY, Job, algo_settings, run_jobs, zoo_hyperparams, zoo_schedule
 
 RESULTS = Path(__file__).resolve().parent / "results" / "defaults_sweep.jsonl"
 ENVS = ("CartPoleNoVel-v1", "FlickerCartPole-v1")
 #: The candidates: keyword arguments on top of the 0.2.0 class defaults (``DEFAULTS_0_2``). ``"lin_<x>"`` learning rates decay linearly to 0.
 #: The "fqi" schedules train in phases (``gradient_steps`` updates every ``train_freq`` steps) against a target copied
 #: once per phase, like the RL Zoo's tuned DQN/QR-DQN CartPole entries ("zoo" is their schedule).
-
-
-def _class_defaults(names: dict[str, Any]) -> dict[str, Any]:
-    """The class defaults of ``ADRQN`` today for the keyword arguments ``names`` (read from its signature)."""
-    from sb3_adrqn import ADRQN
-
-    parameters = inspect.signature(ADRQN.__init__).parameters
-    return {name: parameters[name].default for name in names}
-
-
 CONFIGS: dict[str, dict[str, Any]] = {
     "base": {},
     # The class defaults of 0.3.0, chosen from this sweep and the suite: updates in phases and the weight average.
@@ -149,9 +138,10 @@ CONFIGS.update(
         # falls in 200 steps and one that never falls shrink to about 0.7), where the cart-centring gaps lie.
         "0.3-noresc": {**CONFIGS["defaults-0.3"], "value_rescaling": False},
         "0.3-noresc-mse": {**CONFIGS["defaults-0.3"], "value_rescaling": False, "loss": "mse"},
-        # Today's class defaults (every setting that 0.2.0's differ in, read from ADRQN's signature): on the fully
-        # observed CartPole-v1 beside CartPoleNoVel-v1, how much of CartPoleNoVel's slow climb to 500 is the memory's.
-        "today": _class_defaults(DEFAULTS_0_2),
+        # Today's class defaults (every setting that 0.2.0's differ in, as the suite reads them from ADRQN's signature):
+        # on the fully observed CartPole-v1 beside CartPoleNoVel-v1, how much of CartPoleNoVel's slow climb to 500 is
+        # the memory's.
+        "today": {name: algo_settings("adrqn")["defaults"][name] for name in DEFAULTS_0_2},
         "dqn-zoo": {"_algo": "dqn", "_zoo_entry": list(ZOO_DQN_ENTRY)},
         "dqn-zoo-64": {"_algo": "dqn", "_zoo_entry": list(ZOO_DQN_ENTRY), "policy_kwargs": {"net_arch": [64]}},
         # A hand-made memory for flickering CartPole: a blank frame is replaced by the last frame seen (a memoryless
