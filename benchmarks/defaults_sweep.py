@@ -154,6 +154,15 @@ CONFIGS.update(
         },
     }
 )
+# On today's defaults, for CartPoleNoVel's late first 500 (the hidden velocities are differences of positions a few
+# hundredths apart, on raw inputs): the observations normalised by their running mean and std, as the RL Zoo's tuned
+# RecurrentPPO entry for CartPoleNoVel does; and a wider LSTM.
+CONFIGS.update(
+    {
+        "today-vecnormalize": {**CONFIGS["today"], "_vecnormalize": True},
+        "today-lstm128": {**CONFIGS["today"], "policy_kwargs": {"lstm_hidden_size": 128}},
+    }
+)
 
 
 def make_run_env(env_id: str, spec: dict[str, Any]) -> Any:

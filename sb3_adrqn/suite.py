@@ -622,6 +622,13 @@ SINCE_PRIORITIZED: tuple[Algo, ...] = (
         "action through `PrevActionWrapper`",
         policy_kwargs={"layer_norm": True},
     ),
+    ADRQN_DEFAULTS.variant(
+        "adrqn_normalize",
+        "sb3_adrqn `ADRQN`, library defaults plus observations normalised by their running mean and std inside the "
+        "policy (`policy_kwargs=dict(normalize_observations=True)`, VecNormalize's statistics), previous action "
+        "through `PrevActionWrapper`",
+        policy_kwargs={"normalize_observations": True},
+    ),
 )
 ALGOS: dict[str, Algo] = {
     algo.name: _uniform(_one_step(algo))

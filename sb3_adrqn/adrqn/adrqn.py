@@ -230,8 +230,11 @@ class ADRQN(DQN):
         the reported success rate, mean episode length, and mean reward over
     :param tensorboard_log: The log location for tensorboard (if None, no logging)
     :param policy_kwargs: Additional arguments to be passed to the policy on creation (e.g. ``lstm_hidden_size``,
-        ``action_embedding_dim``, ``action_input``, ``layer_norm``). Without ``layer_norm`` the model sets it: on for
-        DDRQN's network with vector observations, off otherwise (:func:`~sb3_adrqn.adrqn.policies.default_layer_norm`)
+        ``action_embedding_dim``, ``action_input``, ``layer_norm``, ``normalize_observations``). Without ``layer_norm``
+        the model sets it: on for DDRQN's network with vector observations, off otherwise
+        (:func:`~sb3_adrqn.adrqn.policies.default_layer_norm`). With ``normalize_observations=True`` the model updates
+        the policy's running observation statistics once per stored step
+        (:class:`~sb3_adrqn.common.normalization.RunningObservationNormalizer`).
     :param verbose: Verbosity level: 0 for no output, 1 for info messages, 2 for debug messages
     :param seed: Seed for the pseudo random generators
     :param device: Device (cpu, cuda, ...) on which the code should be run. ``"auto"`` uses the GPU if possible.
@@ -520,10 +523,17 @@ class ADRQN(DQN):
     ) -> None:
         if self.stored_state and self._acting_state_in is not None:
             self.replay_buffer.set_acting_states(self._acting_state_in)
+
+        def store() -> None:
+            super(ADRQN, self)._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
+            # The observation statistics (policy_kwargs normalize_observations) take each stored step once, in the
+            # same section: VecNormalize's update on the observations the env returns (after a reset where one ended).
+            self.policy.update_observation_statistics(new_obs)
+
         # SB3 stores, then sets _last_obs; with the episode starts, LSTM state and info buffer as one section.
         resume.store_transition(
             self,
-            lambda: super(ADRQN, self)._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos),
+            store,
             lambda: super(ADRQN, self)._update_info_buffer(infos, dones),
             new_obs,
             dones,

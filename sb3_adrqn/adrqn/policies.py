@@ -25,9 +25,10 @@ from sb3_adrqn.adrqn.acting_cache import (
     step_from_projection,
     upper_layers_step,
 )
+from sb3_adrqn.common.normalization import RunningObservationNormalizer, check_normalizable
 from sb3_adrqn.common.torch_layers import ActionObservationExtractor, PaperCNN, split_observation_space
 from sb3_adrqn.common.type_aliases import RNNStates, SequenceBatch, TorchRNNStates
-from sb3_adrqn.common.wrappers import PREV_ACTION_KEY
+from sb3_adrqn.common.wrappers import OBS_KEY, PREV_ACTION_KEY
 
 ActionInput = Literal["coupled", "decoupled", "none"]
 #: Inside the network, the recurrent streams stay apart: one ``(h, c)`` per LSTM (one, or DDRQN's two), and the
@@ -252,8 +253,30 @@ class RecurrentQNetwork(BaseModel):
         return self._preprocessed_features(self._preprocess(obs))
 
     def _preprocess(self, obs: PyTorchObs) -> PyTorchObs:
-        """SB3's ``preprocess_obs`` for this network (what ``extract_features`` does before the extractor)."""
-        return preprocess_obs(obs, self.observation_space, normalize_images=self.normalize_images)
+        """
+        SB3's ``preprocess_obs`` for this network (what ``extract_features`` does before the extractor), then the
+        policy's observation normaliser, if it has one, on the observation part (:attr:`observation_normalizer`).
+        """
+        preprocessed = preprocess_obs(obs, self.observation_space, normalize_images=self.normalize_images)
+        normalizer = self.observation_normalizer
+        if normalizer is None:
+            return preprocessed
+        if isinstance(preprocessed, dict):
+            return {**preprocessed, OBS_KEY: normalizer(preprocessed[OBS_KEY])}
+        return normalizer(preprocessed)
+
+    @property
+    def observation_normalizer(self) -> RunningObservationNormalizer | None:
+        """
+        The policy's observation normaliser, shared by its online, target and average networks (one set of statistics,
+        as ``VecNormalize`` gives every network the same normalised inputs); ``None``: raw observations. Held outside
+        this module's children (:meth:`share_observation_normalizer`), so that it is saved once, with the policy.
+        """
+        return self.__dict__.get("_observation_normalizer")
+
+    def share_observation_normalizer(self, normalizer: RunningObservationNormalizer | None) -> None:
+        """Normalise the observation part of this network's inputs with ``normalizer`` (the policy's; ``None``: none)."""
+        self.__dict__["_observation_normalizer"] = normalizer
 
     def _preprocessed_features(self, preprocessed: PyTorchObs) -> StreamFeatures:
         """:meth:`_stream_features` of observations already preprocessed."""
@@ -625,6 +648,11 @@ class RecurrentDQNPolicy(BasePolicy):
         (``deterministic=True``) actions come from; set by ADRQN's ``average_tau`` (which moves it).
     :param chrono_init: Chrono initialisation of the LSTM gate biases for memories of up to this many steps
         (:func:`chrono_init_`, Tallec & Ollivier 2018); ``None`` (default): PyTorch's initialisation.
+    :param normalize_observations: Normalise the observation part of the input (a Box of vectors) by the running mean
+        and standard deviation of the observations collected, as SB3's ``VecNormalize`` does in an env wrapper
+        (:class:`~sb3_adrqn.common.normalization.RunningObservationNormalizer`, :attr:`observation_normalizer`; the
+        algorithm updates it, ``predict`` does not). Off here (the policy's default, which files saved before the
+        option load with).
     """
 
     q_net: RecurrentQNetwork
@@ -653,6 +681,7 @@ class RecurrentDQNPolicy(BasePolicy):
         layer_norm: bool = False,
         weight_average: bool = False,
         chrono_init: int | None = None,
+        normalize_observations: bool = False,
     ) -> None:
         if not isinstance(action_space, spaces.Discrete):
             raise ValueError(f"RecurrentDQNPolicy needs a Discrete action space, got {action_space}")
@@ -688,6 +717,13 @@ class RecurrentDQNPolicy(BasePolicy):
         self.layer_norm = bool(layer_norm)
         self.weight_average = bool(weight_average)
         self.chrono_init = check_chrono_init(chrono_init)
+        self.normalize_observations = bool(normalize_observations)
+        #: With ``normalize_observations``: the running statistics that every network of this policy normalises the
+        #: observation part of its inputs by (saved with the weights: buffers of the policy).
+        self.observation_normalizer: RunningObservationNormalizer | None = None
+        if self.normalize_observations:
+            obs_space = check_normalizable(split_observation_space(observation_space)[0])
+            self.observation_normalizer = RunningObservationNormalizer(obs_space.shape)
         #: The keyword arguments of every :class:`RecurrentQNetwork` this policy builds (as SB3's ``DQNPolicy.net_args``;
         #: the features extractor is made per network).
         self.net_args: dict[str, Any] = dict(
@@ -777,13 +813,27 @@ class RecurrentDQNPolicy(BasePolicy):
         return super().load_state_dict(state_dict, strict=strict, assign=assign)
 
     def make_q_net(self) -> RecurrentQNetwork:
-        """A new network with its own features extractor."""
-        return RecurrentQNetwork(
+        """A new network with its own features extractor (and the policy's observation normaliser, if any)."""
+        q_net = RecurrentQNetwork(
             self.observation_space,
             self.action_space,
             features_extractor=self._make_features_extractor(),
             **self.net_args,
         ).to(self.device)
+        q_net.share_observation_normalizer(self.observation_normalizer)
+        return q_net
+
+    def update_observation_statistics(self, observations: np.ndarray | dict[str, np.ndarray]) -> None:
+        """
+        Fold collected observations into the running statistics of :attr:`observation_normalizer` (a no-op without
+        one): the observation part only, not the previous action. The algorithm calls it once per stored step.
+
+        :param observations: A batch of observations ``[n_envs, ...]`` as the env gives them.
+        """
+        if self.observation_normalizer is None:
+            return
+        part = observations[OBS_KEY] if isinstance(observations, dict) else observations
+        self.observation_normalizer.update(part)
 
     @property
     def lstm_state_shape(self) -> tuple[int, int]:
@@ -886,6 +936,7 @@ class RecurrentDQNPolicy(BasePolicy):
                 features_extractor_kwargs=self.features_extractor_kwargs,
                 action_embedding_dim=self.action_embedding_dim,
                 weight_average=self.weight_average,
+                normalize_observations=self.normalize_observations,
             )
         )
         return data
