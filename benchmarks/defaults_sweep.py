@@ -161,6 +161,9 @@ CONFIGS.update(
     {
         "today-vecnormalize": {**CONFIGS["today"], "_vecnormalize": True},
         "today-lstm128": {**CONFIGS["today"], "policy_kwargs": {"lstm_hidden_size": 128}},
+        # The greedy policy is a weight average over about 1/τ = 2000 steps, so it lags the online network: evaluated
+        # beside it in the same run, faster averages (τ = 0.002, 0.001) and the online network itself (τ = 1).
+        "today-averages": {**CONFIGS["today"], "_averages": [1.0, 0.002, 0.001]},
     }
 )
 
