@@ -164,6 +164,8 @@ CONFIGS.update(
         # The greedy policy is a weight average over about 1/τ = 2000 steps, so it lags the online network: evaluated
         # beside it in the same run, faster averages (τ = 0.002, 0.001) and the online network itself (τ = 1).
         "today-averages": {**CONFIGS["today"], "_averages": [1.0, 0.002, 0.001]},
+        # Value rescaling compresses the values near 100 where the cart-centring gaps lie (see "0.3-noresc").
+        "today-noresc": {**CONFIGS["today"], "value_rescaling": False},
     }
 )
 
@@ -336,6 +338,8 @@ def run_one(env_id: str, seed: int, name: str, kwargs: dict[str, Any], timesteps
     averages = {float(tau): copy.deepcopy(model.q_net) for tau in kwargs.get("_averages", ())}
     for net in averages.values():
         net.use_acting_cache = False  # polyak_update writes through .data, which version counters do not see
+        if recurrent:  # the copies follow the policy's observation statistics (a deep copy would freeze its own)
+            net.share_observation_normalizer(model.policy.observation_normalizer)
     average_curves: dict[str, list[float]] = {str(tau): [] for tau in averages}
 
     def averaged_return(net: Any) -> float:

@@ -629,6 +629,13 @@ SINCE_PRIORITIZED: tuple[Algo, ...] = (
         "through `PrevActionWrapper`",
         policy_kwargs={"normalize_observations": True},
     ),
+    ADRQN_DEFAULTS.variant(
+        "adrqn_raw_values",
+        "sb3_adrqn `ADRQN`, library defaults but without value rescaling (`value_rescaling=False`): near CartPole's "
+        "values of about 100, R2D2's h shrinks the 13-unit return gap of a cart that leaves the track 200 steps "
+        "later to about 0.7; `adrqn_no_rescaling` measures the same on the T-maze",
+        value_rescaling=False,
+    ),
 )
 ALGOS: dict[str, Algo] = {
     algo.name: _uniform(_one_step(algo))
@@ -1685,12 +1692,15 @@ def task_table(task: str, runs: list[dict[str, Any]], randoms: dict[str, float])
     return "\n".join(lines)
 
 
+#: A matplotlib line style: a name, or ``(offset, (on, off, ...))`` dashes.
+LineStyle = str | tuple[int, tuple[int, ...]]
 #: The colour groups of :func:`algo_color`, in order, with their sizes and the line style of :func:`algo_linestyle`.
-PALETTE_GROUPS: tuple[tuple[str, int, str], ...] = (
+PALETTE_GROUPS: tuple[tuple[str, int, LineStyle], ...] = (
     ("tab20, strong", 10, "-"),
     ("tab20b", 20, "--"),
     ("tab20c", 15, "-."),  # its three darker shades: the palest of blue, purple and grey come within 0.07
-    ("tab20, light", 10, ":"),
+    ("tab20, light", 9, ":"),  # not its light cyan, within 0.075 of its light blue
+    ("Dark2", 8, (0, (3, 1, 1, 1, 1, 1))),  # dash-dot-dot
 )
 
 
@@ -1708,8 +1718,8 @@ def algo_color(algo: str) -> tuple[float, float, float, float]:
     """
     The colour of ``algo`` in every figure: its place in :data:`ALGOS` picks one of matplotlib's ten strong ``tab20``
     colours, then of ``tab20b`` and of ``tab20c``'s three darker shades, then of ``tab20``'s ten light shades
-    (:data:`PALETTE_GROUPS`), so that up to 55 algorithms never share a colour (``tab10`` has ten: the later algorithms
-    used to share its last one).
+    (:data:`PALETTE_GROUPS`), then of ``Dark2``, so that up to 62 algorithms never share a colour (``tab10`` has ten:
+    the later algorithms used to share its last one).
     Colours of different groups can come close (``tab20c``'s first blue is nearly ``tab20``'s); :func:`algo_linestyle`
     tells them apart.
     """
@@ -1718,16 +1728,18 @@ def algo_color(algo: str) -> tuple[float, float, float, float]:
     group, place = _palette_slot(algo)
     if group in (0, 3):  # tab20 alternates strong and light shades
         colour = plt.cm.tab20(2 * place + (group == 3))
+    elif group == 4:
+        colour = plt.cm.Dark2(place)
     else:  # five hues of four shades each: neighbours in ALGOS step through the hues first
         colour = (plt.cm.tab20b if group == 1 else plt.cm.tab20c)(4 * (place % 5) + place // 5)
     red, green, blue, alpha = colour
     return red, green, blue, alpha
 
 
-def algo_linestyle(algo: str) -> str:
+def algo_linestyle(algo: str) -> LineStyle:
     """
     The line style of ``algo``'s learning curves, one per colour group of :func:`algo_color` (:data:`PALETTE_GROUPS`):
-    solid, dashed, dash-dot, dotted, so that two curves whose colours come close still look apart.
+    solid, dashed, dash-dot, dotted, dash-dot-dot, so that two curves whose colours come close still look apart.
     """
     return PALETTE_GROUPS[_palette_slot(algo)[0]][2]
 

@@ -1,10 +1,14 @@
 """policy_kwargs normalize_observations: VecNormalize's running statistics inside the policy, saved with it."""
 
+import copy
+
 import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
+from callbacks import InterruptAt
 from gymnasium import spaces
+from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.running_mean_std import RunningMeanStd
 from stable_baselines3.common.vec_env import DummyVecEnv
@@ -127,6 +131,48 @@ def test_a_checkpoint_continues_exactly(tmp_path):
     assert resumed.policy.observation_normalizer.count.item() == pytest.approx(600 + 1e-4)
 
 
+def test_a_save_in_the_middle_of_a_step_and_an_interrupt_count_each_step_once(tmp_path):
+    class SaveAt(BaseCallback):  # SB3 runs the callbacks before it stores the step: the save stores it first
+        def _on_step(self) -> bool:
+            if self.n_calls == 150:
+                self.model.save(tmp_path / "mid.zip")
+            return True
+
+    agent = model()
+    agent.learn(200, callback=SaveAt())
+    assert agent.policy.observation_normalizer.count.item() == pytest.approx(agent.num_timesteps + 1e-4)
+    saved = ADRQN.load(tmp_path / "mid.zip")
+    assert saved.num_timesteps == 150
+    assert saved.policy.observation_normalizer.count.item() == pytest.approx(150 + 1e-4)
+    interrupted = model()
+    with pytest.raises(KeyboardInterrupt):
+        interrupted.learn(200, callback=InterruptAt(123))  # after env.step: the step is finished
+    assert interrupted.num_timesteps == 123
+    assert interrupted.policy.observation_normalizer.count.item() == pytest.approx(123 + 1e-4)
+    interrupted.learn(100, reset_num_timesteps=False)
+    assert interrupted.policy.observation_normalizer.count.item() == pytest.approx(interrupted.num_timesteps + 1e-4)
+
+
+def test_ddrqn_with_vecnormalize_and_a_deep_copy():
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from sb3_adrqn import DDRQN
+
+    env = VecNormalize(make_env(n_envs=2), norm_obs_keys=["obs"], norm_reward=False)
+    agent = model(cls=DDRQN, env=env)
+    agent.learn(200)
+    normalizer = agent.policy.observation_normalizer
+    assert normalizer.count.item() == pytest.approx(agent.num_timesteps + 1e-4)
+    # The policy's statistics are of the observations it sees: VecNormalize's output, of about unit variance (the raw
+    # cart positions of these episodes vary by a few hundredths).
+    stored = agent.replay_buffer.observations["obs"][:100, :, 0]  # the buffer keeps the original observations (SB3)
+    assert 0.2 < float(normalizer.var[0]) < 5.0 and float(np.var(stored)) < 0.05
+    copied = copy.deepcopy(agent.q_net)  # a copy alone takes the statistics as they are ...
+    assert copied.observation_normalizer is not normalizer and th.equal(copied.observation_normalizer.mean, normalizer.mean)
+    copied.share_observation_normalizer(normalizer)  # ... and follows the policy's once given them back
+    assert copied.observation_normalizer is normalizer
+
+
 def test_drqn_on_a_box_without_the_previous_action():
     agent = model(cls=DRQN, env=make_vec_env("CartPoleNoVel-v1", n_envs=1, seed=0))
     agent.learn(150)
@@ -134,7 +180,7 @@ def test_drqn_on_a_box_without_the_previous_action():
     assert agent.policy.observation_normalizer.count.item() == pytest.approx(agent.num_timesteps + 1e-4)
 
 
-def test_off_by_default_and_unsaved_when_off(tmp_path):
+def test_off_by_default_and_unsaved_when_off():
     agent = model(policy_kwargs={})
     assert agent.policy.observation_normalizer is None
     assert not any("normalizer" in k for k in agent.policy.state_dict())

@@ -524,17 +524,18 @@ class ADRQN(DQN):
         if self.stored_state and self._acting_state_in is not None:
             self.replay_buffer.set_acting_states(self._acting_state_in)
 
-        def store() -> None:
-            super(ADRQN, self)._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
-            # The observation statistics (policy_kwargs normalize_observations) take each stored step once, in the
-            # same section: VecNormalize's update on the observations the env returns (after a reset where one ended).
+        def rest_of_step() -> None:
+            # The observation statistics (policy_kwargs normalize_observations) take each stored step once:
+            # VecNormalize's update on the observations the env returns (after a reset where an episode ended).
             self.policy.update_observation_statistics(new_obs)
+            super(ADRQN, self)._update_info_buffer(infos, dones)
 
-        # SB3 stores, then sets _last_obs; with the episode starts, LSTM state and info buffer as one section.
+        # SB3 stores, then sets _last_obs; with the episode starts, LSTM state, observation statistics and info buffer
+        # as one section.
         resume.store_transition(
             self,
-            store,
-            lambda: super(ADRQN, self)._update_info_buffer(infos, dones),
+            lambda: super(ADRQN, self)._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos),
+            rest_of_step,
             new_obs,
             dones,
         )

@@ -270,7 +270,10 @@ class RecurrentQNetwork(BaseModel):
         """
         The policy's observation normaliser, shared by its online, target and average networks (one set of statistics,
         as ``VecNormalize`` gives every network the same normalised inputs); ``None``: raw observations. Held outside
-        this module's children (:meth:`share_observation_normalizer`), so that it is saved once, with the policy.
+        this module's children (:meth:`share_observation_normalizer`), so that it is saved once, with the policy. A
+        ``copy.deepcopy`` of a network alone gets a copy of the statistics as they are, which the algorithm does not
+        update: share the policy's again to follow them. With it, the acting cache finds no blank rows (a blank
+        observation normalises to ``-mean / std``, not zeros), so every acting step is computed in full.
         """
         return self.__dict__.get("_observation_normalizer")
 

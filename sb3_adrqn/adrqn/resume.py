@@ -161,9 +161,9 @@ def store_transition(
 ) -> None:
     """
     Store the step: the transition (``store``, SB3's ``_store_transition``: the replay buffer, then ``_last_obs``),
-    the collection state (``_last_episode_starts``, ``_last_lstm_states``) and the info buffer (``update_info``), as
-    one section that Ctrl-C cannot cut; an exception raised from inside ``store`` leaves the step stored with its
-    collection state, or not stored at all.
+    the collection state (``_last_episode_starts``, ``_last_lstm_states``) and the rest of the step once it is stored
+    (``update_info``: the info buffer and the policy's observation statistics), as one section that Ctrl-C cannot cut;
+    an exception raised from inside ``store`` leaves the step stored with its collection state, or not stored at all.
     """
     steps = model._steps
     if steps.phase in (STORED, FINISHED):  # stored by a save from a callback of this step
