@@ -1717,9 +1717,9 @@ def _palette_slot(algo: str) -> tuple[int, int]:
 def algo_color(algo: str) -> tuple[float, float, float, float]:
     """
     The colour of ``algo`` in every figure: its place in :data:`ALGOS` picks one of matplotlib's ten strong ``tab20``
-    colours, then of ``tab20b`` and of ``tab20c``'s three darker shades, then of ``tab20``'s ten light shades
-    (:data:`PALETTE_GROUPS`), then of ``Dark2``, so that up to 62 algorithms never share a colour (``tab10`` has ten:
-    the later algorithms used to share its last one).
+    colours, then of ``tab20b`` and of ``tab20c``'s three darker shades, then of nine of ``tab20``'s ten light shades
+    (not its light cyan), then of ``Dark2`` (:data:`PALETTE_GROUPS`), so that up to 62 algorithms never share a
+    colour (``tab10`` has ten: the later algorithms used to share its last one).
     Colours of different groups can come close (``tab20c``'s first blue is nearly ``tab20``'s); :func:`algo_linestyle`
     tells them apart.
     """

@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 import torch as th
 from gymnasium import spaces
+from stable_baselines3.common.preprocessing import is_image_space
 from torch import nn
 
 
@@ -83,8 +84,6 @@ def check_normalizable(observation_space: spaces.Space) -> spaces.Box:
     :param observation_space: The observation part of the policy's space (``split_observation_space``'s first item).
     :raises ValueError: naming the space when it is not a non-image Box.
     """
-    from stable_baselines3.common.preprocessing import is_image_space
-
     if not isinstance(observation_space, spaces.Box) or is_image_space(observation_space, check_channels=False):
         raise ValueError(
             "normalize_observations=True normalises a Box of vector observations (images are divided by 255, "
