@@ -62,14 +62,6 @@ def test_drqn_runs_on_a_plain_env():
         DRQN("MlpLstmPolicy", "CartPole-v1", policy_kwargs=dict(action_input="coupled"))
 
 
-def test_action_variants_refuse_an_env_without_prev_action():
-    for algo in (ADRQN, DDRQN):
-        with pytest.raises(ValueError, match="PrevActionWrapper"):
-            algo("MlpLstmPolicy", gym.make("CartPole-v1"))
-        with pytest.raises(ValueError, match="PrevActionWrapper"):
-            algo("MlpLstmPolicy", make_vec_env("CartPole-v1", n_envs=1))
-
-
 @pytest.mark.parametrize("algo", [ADRQN, DDRQN, DRQN])
 def test_an_env_id_is_made_with_the_previous_action_it_needs(algo):
     # As SB3's DQN("MlpPolicy", "CartPole-v1"): the model makes the env from its id, and adds what its network reads.

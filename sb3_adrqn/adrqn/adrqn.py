@@ -21,7 +21,7 @@ from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.save_util import open_path
+from stable_baselines3.common.save_util import json_to_data, open_path
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, RolloutReturn, Schedule, TrainFreq
 from stable_baselines3.common.utils import LinearSchedule
 from stable_baselines3.common.vec_env import VecEnv
@@ -48,7 +48,7 @@ from sb3_adrqn.common.buffers import (
 from sb3_adrqn.common.interrupts import deferred_sigint, handling_sigint
 from sb3_adrqn.common.torch_layers import split_observation_space
 from sb3_adrqn.common.type_aliases import RNNStates, SequenceBatch
-from sb3_adrqn.common.wrappers import PrevActionWrapper
+from sb3_adrqn.common.wrappers import PREV_ACTION_KEY, PREV_REWARD_KEY, PrevActionWrapper, VecPrevAction
 
 SelfADRQN = TypeVar("SelfADRQN", bound="ADRQN")
 
@@ -298,16 +298,15 @@ class ADRQN(DQN):
         _init_setup_model: bool = True,
     ) -> None:
         if env is not None:
-            made_from_id = isinstance(env, str)
             env = maybe_make_env(env, verbose)
             if not isinstance(env.action_space, spaces.Discrete):
                 raise ValueError(f"{type(self).__name__} only supports Discrete action spaces, got {env.action_space}")
             wanted = (policy_kwargs or {}).get("action_input", self.default_action_input)
-            lacks = made_from_id and wanted != "none" and split_observation_space(env.observation_space)[1] is None
-            if lacks and isinstance(env, gym.Env):
-                # An env made here from its id, as SB3 makes it: add the previous action this variant feeds (the
-                # user holds no copy of this env whose observations could lack it).
-                env = PrevActionWrapper(env)
+            lacks = wanted != "none" and split_observation_space(env.observation_space)[1] is None
+            if lacks:
+                # Add the previous action this variant feeds. A user's copy of the env (or a plain one made from the
+                # same id) still works with predict and evaluate_policy: the state then carries the previous action.
+                env = PrevActionWrapper(env) if isinstance(env, gym.Env) else VecPrevAction(env)
         if loss not in LOSSES:
             raise ValueError(f"loss must be one of {LOSSES}, got {loss!r}")
         buffer_size = check_integer("buffer_size", buffer_size, 1)
@@ -455,6 +454,11 @@ class ADRQN(DQN):
                 )
             if self.average_tau > 0:  # the policy keeps the average (saved with it), as SB3 hands use_sde to SAC's
                 self.policy_kwargs = {**self.policy_kwargs, "weight_average": True}
+            noop = self._env_noop_action()
+            if noop is not None and noop != 0 and "noop_action" not in self.policy_kwargs:
+                # The env's PrevActionWrapper starts episodes with another previous action than the policy's default:
+                # predict on observations without it must give the same.
+                self.policy_kwargs = {**self.policy_kwargs, "noop_action": noop}
             super()._setup_model()
         finally:
             self.n_steps = n_steps
@@ -463,6 +467,13 @@ class ADRQN(DQN):
         self._next_value = double_q_value if self.double_q else max_value
         self._rescale, self._unrescale = (value_rescale, inverse_value_rescale) if self.value_rescaling else (_same, _same)
         self._window_priorities = partial(host_priorities, eta=self.priority_eta) if self.prioritized else _no_priorities
+
+    def _env_noop_action(self) -> int | None:
+        """The ``noop_action`` of the envs' ``PrevActionWrapper`` (``None`` without an env, the wrapper, or one value)."""
+        if self.env is None or not self.env.has_attr("noop_action"):
+            return None
+        values = {int(value) for value in self.env.get_attr("noop_action")}
+        return values.pop() if len(values) == 1 else None
 
     # -- acting --------------------------------------------------------------------------------------------------
     def predict(
@@ -477,10 +488,13 @@ class ADRQN(DQN):
         too (the network sees every ``(a_{t-1}, o_t)`` pair), and the ε coin is drawn per env.
 
         :param observation: The input observation (with or without the env dimension).
-        :param state: ``(h, c)``, each shaped ``(n_layers, n_envs, hidden)``, or ``None`` for a zero state.
+        :param state: ``(h, c)``, each shaped ``(n_layers, n_envs, hidden)``, or ``None`` for a zero state. For
+            observations without the previous action that the model is fed (from an env without
+            ``PrevActionWrapper``), the state is ``(h, c, previous actions)`` as the last call returned it.
         :param episode_start: ``[n_envs]``, True where an episode starts (the state is reset there).
         :param deterministic: Greedy actions (no exploration).
-        :return: The actions and the next state.
+        :return: The actions and the next state (with the actions taken as its third element for observations
+            without the previous action).
         """
         actions, state = self.policy.predict(observation, state, episode_start, deterministic)
         if not deterministic and self.exploration_rate > 0:
@@ -491,6 +505,8 @@ class ADRQN(DQN):
             start = int(space.start)
             flat[explore] = np.random.randint(start, start + int(space.n), size=int(explore.sum()))
             actions = flat.reshape(np.shape(actions))
+            if len(state) == 3:  # the previous action the state carries is the one taken
+                state = cast(RNNStates, (state[0], state[1], flat.copy()))
         return actions, state
 
     def _sample_action(self, learning_starts: int, action_noise: Any = None, n_envs: int = 1) -> tuple[np.ndarray, np.ndarray]:
@@ -658,11 +674,16 @@ class ADRQN(DQN):
     def load(cls, path: Any, *args: Any, **kwargs: Any) -> Any:
         """
         SB3's ``load`` (same arguments), with a ``ValueError`` that names the file when it is truncated or corrupted.
-        A ``.zip`` holds cloudpickled objects: loading one runs code from it, so only load files you trust.
+        A ``.zip`` holds cloudpickled objects: loading one runs code from it, so only load files you trust. An ``env``
+        without the previous action that the model was trained with gets it, as the constructor adds it.
         """
         for name, value in LEGACY_DEFAULTS.items():  # a file saved before the attribute existed: its old behaviour
             if name not in kwargs and name not in _saved_attribute_names(path):
                 kwargs[name] = value
+        if args and args[0] is not None:  # a plain env gets the previous action the model was trained with
+            args = (_with_saved_previous_action(args[0], path), *args[1:])
+        elif kwargs.get("env") is not None:
+            kwargs["env"] = _with_saved_previous_action(kwargs["env"], path)
         try:
             return super().load(path, *args, **kwargs)
         except ValueError:
@@ -943,28 +964,55 @@ class ADRQN(DQN):
         ]
 
 
-def _saved_attribute_names(path: Any) -> set[str]:
+def _saved_data(path: Any) -> dict[str, Any]:
     """
-    The names of the attributes saved in a model ``.zip`` (its ``data`` entry), read without loading anything, from
-    the file SB3's ``load`` would open (:func:`~stable_baselines3.common.save_util.open_path`: the ``.zip`` suffix
+    The JSON ``data`` entry of a model ``.zip`` (each attribute as SB3 serialised it), read without loading anything,
+    from the file SB3's ``load`` would open (:func:`~stable_baselines3.common.save_util.open_path`: the ``.zip`` suffix
     added if needed; a file object is read and put back where it was); empty if the file cannot be read that way
     (``load`` then reports it).
     """
     try:
         file = open_path(path, "r", suffix="zip")
     except (OSError, ValueError, TypeError):
-        return set()
+        return {}
     position = file.tell()
     try:
         with zipfile.ZipFile(file) as archive:
-            return set(json.loads(archive.read("data")))
+            data = json.loads(archive.read("data"))
+            return data if isinstance(data, dict) else {}
     except (OSError, KeyError, ValueError, zipfile.BadZipFile):
-        return set()
+        return {}
     finally:
         if file is path:
             file.seek(position)
         else:
             file.close()
+
+
+def _saved_attribute_names(path: Any) -> set[str]:
+    """The names of the attributes saved in a model ``.zip`` (:func:`_saved_data`)."""
+    return set(_saved_data(path))
+
+
+def _with_saved_previous_action(env: GymEnv, path: Any) -> GymEnv:
+    """
+    ``env`` to load the model at ``path`` into: with the previous action added (``PrevActionWrapper`` around a
+    ``gym.Env``, :class:`VecPrevAction` around a ``VecEnv``, starting episodes with the saved policy's ``noop_action``)
+    when the model was trained with it and ``env`` lacks it, as the constructor adds it; else ``env`` itself.
+    """
+    if split_observation_space(env.observation_space)[1] is not None:
+        return env
+    data = _saved_data(path)
+    try:
+        saved = json_to_data(json.dumps({key: data[key] for key in ("observation_space", "policy_kwargs") if key in data}))
+    except Exception:  # noqa: BLE001  (unreadable here: SB3's load reports the file as it does)
+        return env
+    space = saved.get("observation_space")
+    if not isinstance(space, spaces.Dict) or PREV_ACTION_KEY not in space.spaces or PREV_REWARD_KEY in space.spaces:
+        return env
+    noop = (saved.get("policy_kwargs") or {}).get("noop_action")
+    noop = 0 if noop is None else int(noop)
+    return PrevActionWrapper(env, noop_action=noop) if isinstance(env, gym.Env) else VecPrevAction(env, noop_action=noop)
 
 
 def meta_attributes(meta: dict[str, Any]) -> dict[str, Any]:

@@ -7,7 +7,7 @@ import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.policies import BaseModel, BasePolicy
-from stable_baselines3.common.preprocessing import is_image_space, preprocess_obs
+from stable_baselines3.common.preprocessing import is_image_space, maybe_transpose, preprocess_obs
 from stable_baselines3.common.torch_layers import (
     BaseFeaturesExtractor,
     CombinedExtractor,
@@ -15,6 +15,7 @@ from stable_baselines3.common.torch_layers import (
     create_mlp,
 )
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
+from stable_baselines3.common.utils import is_vectorized_observation
 from torch import nn
 from torch.nn.utils.rnn import pack_padded_sequence
 
@@ -28,7 +29,7 @@ from sb3_adrqn.adrqn.acting_cache import (
 from sb3_adrqn.common.normalization import RunningObservationNormalizer, check_normalizable
 from sb3_adrqn.common.torch_layers import ActionObservationExtractor, PaperCNN, split_observation_space
 from sb3_adrqn.common.type_aliases import RNNStates, SequenceBatch, TorchRNNStates
-from sb3_adrqn.common.wrappers import OBS_KEY, PREV_ACTION_KEY
+from sb3_adrqn.common.wrappers import OBS_KEY, PREV_ACTION_KEY, PREV_REWARD_KEY
 
 ActionInput = Literal["coupled", "decoupled", "none"]
 #: Inside the network, the recurrent streams stay apart: one ``(h, c)`` per LSTM (one, or DDRQN's two), and the
@@ -656,6 +657,9 @@ class RecurrentDQNPolicy(BasePolicy):
         (:class:`~sb3_adrqn.common.normalization.RunningObservationNormalizer`, :attr:`observation_normalizer`; the
         algorithm updates it, ``predict`` does not). Off here (the policy's default, which files saved before the
         option load with).
+    :param noop_action: The previous action at episode starts, as the env's ``PrevActionWrapper`` reports it
+        (``noop_action``), for :meth:`predict` on observations without the previous action; ``None``: 0, the
+        wrapper's default (the action space's ``start`` if 0 is not an action). The algorithm reads it from the env.
     """
 
     q_net: RecurrentQNetwork
@@ -685,9 +689,15 @@ class RecurrentDQNPolicy(BasePolicy):
         weight_average: bool = False,
         chrono_init: int | None = None,
         normalize_observations: bool = False,
+        noop_action: int | None = None,
     ) -> None:
         if not isinstance(action_space, spaces.Discrete):
             raise ValueError(f"RecurrentDQNPolicy needs a Discrete action space, got {action_space}")
+        start, n_actions = int(action_space.start), int(action_space.n)
+        if noop_action is None:
+            noop_action = 0 if start <= 0 < start + n_actions else start  # PrevActionWrapper's default where it is valid
+        if not start <= int(noop_action) < start + n_actions:
+            raise ValueError(f"noop_action={noop_action} is not an action of {action_space}")
         if action_input not in ACTION_INPUTS:
             raise ValueError(f"action_input must be one of {ACTION_INPUTS}, got {action_input!r}")
         if lstm_hidden_size is None or action_embedding_dim is None:
@@ -721,6 +731,9 @@ class RecurrentDQNPolicy(BasePolicy):
         self.weight_average = bool(weight_average)
         self.chrono_init = check_chrono_init(chrono_init)
         self.normalize_observations = bool(normalize_observations)
+        #: The previous action at episode starts (``PrevActionWrapper``'s ``noop_action``) that :meth:`predict` gives
+        #: the network for observations without the previous action.
+        self.noop_action = int(noop_action)
         #: With ``normalize_observations``: the running statistics that every network of this policy normalises the
         #: observation part of its inputs by (saved with the weights: buffers of the policy).
         self.observation_normalizer: RunningObservationNormalizer | None = None
@@ -891,26 +904,35 @@ class RecurrentDQNPolicy(BasePolicy):
         Greedy action and next LSTM state, with sb3-contrib's recurrent signature.
 
         :param observation: Observation(s), with or without the env dimension.
-        :param state: ``(h, c)``, each ``(n_layers, n_envs, state_size)``; zeros when ``None``.
+        :param state: ``(h, c)``, each ``(n_layers, n_envs, state_size)``; zeros when ``None``. Observations
+            without the previous action that this policy is fed (:meth:`lacks_previous_action`: from an env without
+            ``PrevActionWrapper``) take it from the state instead, ``(h, c, previous actions)`` as the last call
+            returned it, and :attr:`noop_action` where an episode starts or when ``state`` is ``None``.
         :param episode_start: ``[n_envs]``, True where the observation starts an episode (state reset).
         :param deterministic: The policy is greedy either way (exploration lives in ``ADRQN.predict``); ``True`` acts
             with the weight average when the policy keeps one (``weight_average``). Keep it the same within an
             episode: each network has its own state.
-        :return: Actions (in the action space: from its ``start``) and the next state.
-        :raises ValueError: for a ``(obs, info)`` tuple from a Gymnasium ``reset()`` (SB3's check) or an observation
-            that contains NaN.
+        :return: Actions (in the action space: from its ``start``) and the next state: ``(h, c)``, and the actions as
+            its third element for observations without the previous action.
+        :raises ValueError: for a ``(obs, info)`` tuple from a Gymnasium ``reset()`` (SB3's check), an observation
+            that contains NaN, or one without the previous action when the state cannot give it (a state ``(h, c)``
+            in the middle of an episode, or a policy that is fed the previous reward too).
         """
         check_observation(observation)
         self.set_training_mode(False)
+        carried = self.lacks_previous_action(observation)
+        if carried:
+            observation = self._with_previous_action(observation, state, episode_start)
         obs_tensor, vectorized_env = self.obs_to_tensor(observation)
         first = obs_tensor[next(iter(obs_tensor))] if isinstance(obs_tensor, dict) else obs_tensor
         n_envs = first.shape[0]
         if state is None:
             state = self.initial_state(n_envs)
         expected = (self.n_lstm_layers, n_envs, self.lstm_state_shape[1])
-        if tuple(np.shape(state[0])) != expected or tuple(np.shape(state[1])) != expected:
+        if len(state) not in (2, 3) or tuple(np.shape(state[0])) != expected or tuple(np.shape(state[1])) != expected:
             raise ValueError(
-                f"state must be a tuple (h, c) of arrays shaped {expected} (n_layers, n_envs, hidden), "
+                f"state must be a tuple (h, c) of arrays shaped {expected} (n_layers, n_envs, hidden), or (h, c, "
+                f"previous actions) as predict returns it for observations without the previous action, "
                 f"got {[np.shape(s) for s in state]}"
             )
         if episode_start is None:
@@ -923,9 +945,84 @@ class RecurrentDQNPolicy(BasePolicy):
             starts = th.as_tensor(np.asarray(episode_start).reshape(n_envs), dtype=th.float32, device=self.device)
             actions, states = self._predict(obs_tensor, states, starts, deterministic)
         actions_np = actions.cpu().numpy()
+        next_state: tuple[np.ndarray, ...] = (states[0].cpu().numpy(), states[1].cpu().numpy())
+        if carried:  # the action taken is the next step's previous action
+            next_state = (*next_state, actions_np.copy())
         if not vectorized_env:
             actions_np = actions_np.squeeze(axis=0)
-        return actions_np, (states[0].cpu().numpy(), states[1].cpu().numpy())
+        return actions_np, cast(RNNStates, next_state)
+
+    def lacks_previous_action(self, observation: np.ndarray | dict[str, np.ndarray]) -> bool:
+        """
+        Whether ``observation`` is a plain one, without the previous action that this policy's observation space
+        carries (``PrevActionWrapper``'s ``"prev_action"`` key): ``predict`` then takes the previous action from the
+        state it is given and returns it in the next state.
+
+        :param observation: An observation as ``predict`` takes it.
+        """
+        if split_observation_space(self.observation_space)[1] is None:
+            return False
+        return not isinstance(observation, Mapping) or PREV_ACTION_KEY not in observation
+
+    def _with_previous_action(
+        self,
+        observation: np.ndarray | dict[str, np.ndarray],
+        state: tuple[np.ndarray, ...] | None,
+        episode_start: np.ndarray | None,
+    ) -> dict[str, np.ndarray]:
+        """
+        A plain observation completed with the previous action, as ``PrevActionWrapper`` would have given it: the
+        third element of ``state`` (the actions the last ``predict`` returned), and :attr:`noop_action` where an episode
+        starts or without a state.
+        """
+        assert isinstance(self.observation_space, spaces.Dict)
+        if PREV_REWARD_KEY in self.observation_space.spaces:
+            raise ValueError(
+                f"This policy is fed the previous reward ({PREV_REWARD_KEY!r}), which predict cannot know: give it "
+                f"observations with {PREV_ACTION_KEY!r} and {PREV_REWARD_KEY!r}, from an env wrapped with "
+                "PrevActionWrapper(env, prev_reward=True)"
+            )
+        obs_space = split_observation_space(self.observation_space)[0]
+        if isinstance(obs_space, spaces.Dict) != isinstance(observation, Mapping):
+            raise ValueError(
+                f"The observation does not match the policy's observation space {self.observation_space}: expected "
+                + ("a dict of " + ", ".join(map(repr, obs_space.spaces)) if isinstance(obs_space, spaces.Dict) else "an array")
+                + f" (with or without {PREV_ACTION_KEY!r}), got {type(observation).__name__}"
+            )
+        part = observation if isinstance(observation, Mapping) else np.asarray(observation)
+        vectorized, n_envs = False, 1
+        items = part.items() if isinstance(part, Mapping) else [(None, part)]
+        for key, value in items:  # as SB3's obs_to_tensor reads them (channel-last images transposed first)
+            key_space = obs_space if key is None else cast(spaces.Dict, obs_space).spaces[key]
+            array = maybe_transpose(np.asarray(value), key_space) if is_image_space(key_space) else np.asarray(value)
+            if is_vectorized_observation(array, key_space):
+                vectorized, n_envs = True, array.shape[0]
+        space = cast(spaces.Discrete, self.action_space)
+        start, n_actions = int(space.start), int(space.n)
+        previous = np.full(n_envs, self.noop_action, dtype=np.int64)
+        if state is not None and len(state) == 3:
+            given = np.asarray(state[2])
+            if given.size != n_envs or not np.issubdtype(given.dtype, np.integer):
+                raise ValueError(
+                    f"state[2] must hold the previous action of each of the {n_envs} env(s) (the actions the last predict "
+                    f"returned), got {given!r}"
+                )
+            previous = given.reshape(n_envs).astype(np.int64)
+        elif state is not None and (episode_start is None or not np.all(episode_start)):
+            raise ValueError(
+                f"These observations have no {PREV_ACTION_KEY!r}, and state has no previous action: pass the state "
+                "that predict returned for the last step, (h, c, previous actions), or observations from an env "
+                "wrapped with PrevActionWrapper"
+            )
+        if episode_start is not None:
+            previous = np.where(np.asarray(episode_start, dtype=bool).reshape(n_envs), self.noop_action, previous)
+        if not ((start <= previous) & (previous < start + n_actions)).all():
+            raise ValueError(f"The previous actions {previous} are not actions of {space}")
+        index = previous - start  # the key holds the index in [0, n), as PrevActionWrapper writes it
+        prev = index if vectorized else index[0]
+        if isinstance(part, Mapping):
+            return {**part, PREV_ACTION_KEY: prev}
+        return {OBS_KEY: part, PREV_ACTION_KEY: prev}
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
@@ -940,6 +1037,7 @@ class RecurrentDQNPolicy(BasePolicy):
                 action_embedding_dim=self.action_embedding_dim,
                 weight_average=self.weight_average,
                 normalize_observations=self.normalize_observations,
+                noop_action=self.noop_action,
             )
         )
         return data

@@ -24,7 +24,7 @@ from gymnasium.wrappers import OrderEnforcing, PassiveEnvChecker
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecEnvWrapper, VecTransposeImage
 
-from sb3_adrqn.common.wrappers import BinaryToImage, FlickerObservation, PrevActionWrapper
+from sb3_adrqn.common.wrappers import BinaryToImage, FlickerObservation, PrevActionWrapper, VecPrevAction
 
 #: gymnasium's own ``TimeLimit``, also when rl_zoo3 has replaced ``gymnasium.wrappers.TimeLimit`` by its subclass.
 TimeLimit: type = next(cls for cls in gym.wrappers.TimeLimit.__mro__ if cls.__name__ == "TimeLimit")
@@ -46,7 +46,7 @@ PLAIN_STATE_LAYERS: tuple[type, ...] = (
 #: Modules whose environments keep their whole state in plain attributes.
 PLAIN_STATE_MODULES = ("gymnasium.envs.classic_control.",)
 #: VecEnv wrappers without state of their own.
-STATELESS_VEC_WRAPPERS: tuple[type, ...] = (VecTransposeImage,)
+STATELESS_VEC_WRAPPERS: tuple[type, ...] = (VecTransposeImage, VecPrevAction)
 #: Attributes that are configuration or references, never episode state.
 _SKIP = {"env", "spec", "_cached_spec", "_saved_kwargs", "metadata", "_metadata", "results_writer"}
 

@@ -13,6 +13,8 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 from stable_baselines3.common.type_aliases import GymResetReturn
+from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper, VecNormalize
+from stable_baselines3.common.vec_env.base_vec_env import VecEnvStepReturn
 
 PREV_ACTION_KEY = "prev_action"
 PREV_REWARD_KEY = "prev_reward"
@@ -108,6 +110,37 @@ class BinaryToImage(gym.ObservationWrapper):
         return (np.asarray(observation) > 0).astype(np.uint8) * np.uint8(255)
 
 
+def _check_noop_action(noop_action: int, action_space: spaces.Discrete) -> int:
+    start, n_actions = int(action_space.start), int(action_space.n)
+    if not start <= int(noop_action) < start + n_actions:
+        raise ValueError(f"noop_action={noop_action} is not an action of {action_space}")
+    return int(noop_action)
+
+
+def with_previous_action_space(
+    observation_space: spaces.Space, action_space: spaces.Discrete, prev_reward: bool = False
+) -> spaces.Dict:
+    """
+    The observation space with the previous action (and reward) beside the observation, as
+    :class:`PrevActionWrapper` and :class:`VecPrevAction` make it: ``Dict({"obs": <space>, "prev_action":
+    Discrete(n)})``, or an original ``Dict`` with the extra key.
+
+    :param observation_space: The env's observation space.
+    :param action_space: The env's ``Discrete`` action space (the key holds the action's index in ``[0, n)``).
+    :param prev_reward: Add ``"prev_reward"`` too (``Box(-inf, inf, (1,))``).
+    :raises ValueError: if a ``Dict`` space has one of the keys already.
+    """
+    extra: dict[str, spaces.Space] = {PREV_ACTION_KEY: spaces.Discrete(int(action_space.n))}
+    if prev_reward:
+        extra[PREV_REWARD_KEY] = spaces.Box(-np.inf, np.inf, shape=(1,), dtype=np.float32)
+    if not isinstance(observation_space, spaces.Dict):
+        return spaces.Dict({OBS_KEY: observation_space, **extra})
+    for key in extra:
+        if key in observation_space.spaces:
+            raise ValueError(f"The observation space already has a '{key}' key: {observation_space}")
+    return spaces.Dict({**observation_space.spaces, **extra})
+
+
 class PrevActionWrapper(gym.Wrapper):
     """
     Add the previous action to the observation (the ``a_{t-1}`` of ADRQN's ``(a_{t-1}, o_t)`` pairs).
@@ -126,30 +159,12 @@ class PrevActionWrapper(gym.Wrapper):
         super().__init__(env)
         if not isinstance(env.action_space, spaces.Discrete):
             raise ValueError(f"PrevActionWrapper requires a Discrete action space, got {env.action_space}")
-        n_actions = int(env.action_space.n)
-        start = int(env.action_space.start)
-        if not start <= int(noop_action) < start + n_actions:
-            raise ValueError(f"noop_action={noop_action} is not an action of {env.action_space}")
-        self.noop_action = int(noop_action)
+        self.noop_action = _check_noop_action(noop_action, env.action_space)
         self.prev_reward = prev_reward
         # The key stores the action index in [0, n) so that SB3 one-hot encodes it.
-        self._start = start
-        action_space = spaces.Discrete(n_actions)
-        extra: dict[str, spaces.Space] = {PREV_ACTION_KEY: action_space}
-        inner = env.observation_space
-        if isinstance(inner, spaces.Dict):
-            if PREV_ACTION_KEY in inner.spaces:
-                raise ValueError(f"The observation space already has a '{PREV_ACTION_KEY}' key: {inner}")
-            if prev_reward and PREV_REWARD_KEY in inner.spaces:
-                raise ValueError(f"The observation space already has a '{PREV_REWARD_KEY}' key: {inner}")
-            self._nested = False
-            base = dict(inner.spaces)
-        else:
-            self._nested = True
-            base = {OBS_KEY: inner}
-        if prev_reward:
-            extra[PREV_REWARD_KEY] = spaces.Box(-np.inf, np.inf, shape=(1,), dtype=np.float32)
-        self.observation_space = spaces.Dict({**base, **extra})
+        self._start = int(env.action_space.start)
+        self._nested = not isinstance(env.observation_space, spaces.Dict)
+        self.observation_space = with_previous_action_space(env.observation_space, env.action_space, prev_reward)
 
     def _observation(self, obs: Any, action: int, reward: SupportsFloat = 0.0) -> dict[str, Any]:
         extra: dict[str, Any] = {PREV_ACTION_KEY: np.int64(int(action) - self._start)}
@@ -170,6 +185,59 @@ class PrevActionWrapper(gym.Wrapper):
         return self._observation(obs, int(np.asarray(action).item()), reward), reward, terminated, truncated, info
 
 
+class VecPrevAction(VecEnvWrapper):
+    """
+    :class:`PrevActionWrapper` for a ``VecEnv`` that was built without it: each observation gets the action each env
+    took before it (``noop_action`` where an episode starts, auto-reset included; the terminal observation in
+    ``infos`` keeps the last action). It keeps no state between steps. ADRQN puts it around a ``VecEnv`` it is given
+    whose observations lack the previous action.
+
+    :param venv: A ``VecEnv`` with a ``Discrete`` action space, without ``VecNormalize`` inside (SB3 stores
+        ``VecNormalize``'s original observations, which would lack the previous action: put
+        :class:`PrevActionWrapper` in each env instead, e.g. ``make_vec_env(..., wrapper_class=PrevActionWrapper)``).
+    :param noop_action: Action reported as "previous" at the start of an episode.
+    """
+
+    def __init__(self, venv: VecEnv, noop_action: int = 0) -> None:
+        if not isinstance(venv.action_space, spaces.Discrete):
+            raise ValueError(f"VecPrevAction requires a Discrete action space, got {venv.action_space}")
+        inner: VecEnv = venv
+        while isinstance(inner, VecEnvWrapper):
+            if isinstance(inner, VecNormalize):
+                raise ValueError(
+                    "The VecEnv has a VecNormalize inside, whose original observations (what SB3 stores) would lack the "
+                    "previous action: wrap each env with PrevActionWrapper instead, e.g. make_vec_env(env_id, "
+                    "wrapper_class=PrevActionWrapper), then VecNormalize"
+                )
+            inner = inner.venv
+        self.noop_action = _check_noop_action(noop_action, venv.action_space)
+        self._start = int(venv.action_space.start)
+        self._nested = not isinstance(venv.observation_space, spaces.Dict)
+        super().__init__(venv, observation_space=with_previous_action_space(venv.observation_space, venv.action_space))
+        self._actions = np.full(self.num_envs, self.noop_action, dtype=np.int64)
+
+    def _observation(self, obs: Any, previous: np.ndarray) -> dict[str, Any]:
+        extra = {PREV_ACTION_KEY: np.asarray(previous, dtype=np.int64) - self._start}
+        return {OBS_KEY: obs, **extra} if self._nested else {**obs, **extra}
+
+    def reset(self) -> dict[str, Any]:
+        """Reset every env; the previous action is ``noop_action``."""
+        return self._observation(self.venv.reset(), np.full(self.num_envs, self.noop_action))
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self._actions = np.asarray(actions).reshape(self.num_envs).astype(np.int64)
+        self.venv.step_async(actions)
+
+    def step_wait(self) -> VecEnvStepReturn:
+        obs, rewards, dones, infos = self.venv.step_wait()
+        for i in np.flatnonzero(dones):  # the auto-reset envs: the terminal observation keeps the last action
+            if "terminal_observation" in infos[i]:
+                terminal = infos[i]["terminal_observation"]
+                infos[i]["terminal_observation"] = self._observation(terminal, self._actions[i])
+        previous = np.where(dones, self.noop_action, self._actions)
+        return self._observation(obs, previous), rewards, dones, infos
+
+
 __all__ = [
     "OBS_KEY",
     "PREV_ACTION_KEY",
@@ -177,6 +245,8 @@ __all__ = [
     "BinaryToImage",
     "FlickerObservation",
     "PrevActionWrapper",
+    "VecPrevAction",
     "check_flicker_prob",
     "check_probability",
+    "with_previous_action_space",
 ]

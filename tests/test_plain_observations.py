@@ -1,0 +1,221 @@
+"""
+Plain envs, as an SB3 user has them: ADRQN and DDRQN on an env without the previous action, and ``predict`` /
+``evaluate_policy`` on observations without it, where the state carries the previous action instead.
+"""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from envs import TinyImageEnv
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+from sb3_adrqn import ADRQN, DDRQN, DRQN
+from sb3_adrqn.common.env_state import get_vec_env_state
+from sb3_adrqn.envs import make_flicker_env
+from sb3_adrqn.wrappers import OBS_KEY, PREV_ACTION_KEY, FlickerObservation, PrevActionWrapper, VecPrevAction
+
+SMALL = dict(lstm_hidden_size=16, action_embedding_dim=8)
+FAST = dict(learning_starts=50, buffer_size=2000, target_update_interval=100, batch_size=8, gradient_steps=1, train_freq=2)
+
+
+def trained(algo=ADRQN, env="FlickerCartPole-v1", steps=300, **kwargs):
+    model = algo("MlpLstmPolicy", env, policy_kwargs=kwargs.pop("policy_kwargs", SMALL), seed=0, **FAST, **kwargs)
+    return model.learn(steps)
+
+
+def play_side_by_side(model, plain, wrapped, steps, deterministic=True, seed=3):
+    """Step a plain env and the same env with PrevActionWrapper on the same seeds; both predicts must agree."""
+    obs_plain, _ = plain.reset(seed=seed)
+    obs_wrapped, _ = wrapped.reset(seed=seed)
+    state_plain = state_wrapped = None
+    start = np.ones(1, dtype=bool)
+    episodes = 0
+    for t in range(steps):
+        np.random.seed(t)  # the same exploration coins on both sides
+        action_plain, state_plain = model.predict(obs_plain, state_plain, start, deterministic=deterministic)
+        np.random.seed(t)
+        action_wrapped, state_wrapped = model.predict(obs_wrapped, state_wrapped, start, deterministic=deterministic)
+        assert action_plain == action_wrapped, t
+        np.testing.assert_array_equal(state_plain[0], state_wrapped[0])
+        np.testing.assert_array_equal(state_plain[1], state_wrapped[1])
+        assert len(state_plain) == 3 and len(state_wrapped) == 2
+        np.testing.assert_array_equal(state_plain[2], np.atleast_1d(action_plain))  # the action taken is carried
+        obs_plain, _, terminated, truncated, _ = plain.step(action_plain)
+        obs_wrapped, _, terminated_w, truncated_w, _ = wrapped.step(action_wrapped)
+        assert (terminated, truncated) == (terminated_w, truncated_w)
+        start = np.array([terminated or truncated])
+        if start[0]:
+            episodes += 1
+            obs_plain, _ = plain.reset(seed=seed + episodes)
+            obs_wrapped, _ = wrapped.reset(seed=seed + episodes)
+    return episodes
+
+
+@pytest.mark.parametrize("algo", [ADRQN, DDRQN])
+@pytest.mark.parametrize("deterministic", [True, False])
+def test_predict_on_plain_observations_matches_the_wrapped_env(algo, deterministic):
+    model = trained(algo)
+    model.exploration_rate = 0.5  # without deterministic, half the actions are random: they are carried too
+    episodes = play_side_by_side(
+        model, gym.make("FlickerCartPole-v1"), PrevActionWrapper(gym.make("FlickerCartPole-v1")), 200, deterministic
+    )
+    assert episodes >= 2  # episode starts (noop as the previous action) are crossed
+
+
+def test_evaluate_policy_on_a_plain_env_scores_as_on_the_wrapped_one():
+    model = trained(steps=600)
+    plain = DummyVecEnv([lambda: gym.make("FlickerCartPole-v1")])
+    wrapped = DummyVecEnv([lambda: PrevActionWrapper(gym.make("FlickerCartPole-v1"))])
+    plain.seed(5)
+    wrapped.seed(5)
+    scores_plain, _ = evaluate_policy(model, plain, n_eval_episodes=4, return_episode_rewards=True, warn=False)
+    scores_wrapped, _ = evaluate_policy(model, wrapped, n_eval_episodes=4, return_episode_rewards=True, warn=False)
+    assert scores_plain == scores_wrapped
+
+
+def test_several_plain_envs_each_carry_their_own_previous_action():
+    model = trained()
+    plain = make_flicker_env("CartPole-v1", n_envs=3, seed=1, prev_action=False)
+    wrapped = make_flicker_env("CartPole-v1", n_envs=3, seed=1)
+    obs_plain, obs_wrapped = plain.reset(), wrapped.reset()
+    state_plain = state_wrapped = None
+    starts = np.ones(3, dtype=bool)
+    for _ in range(60):
+        actions, state_plain = model.predict(obs_plain, state_plain, starts, deterministic=True)
+        actions_w, state_wrapped = model.predict(obs_wrapped, state_wrapped, starts, deterministic=True)
+        np.testing.assert_array_equal(actions, actions_w)
+        np.testing.assert_array_equal(state_plain[0], state_wrapped[0])
+        obs_plain, _, starts, _ = plain.step(actions)
+        obs_wrapped, _, _, _ = wrapped.step(actions)
+
+
+def test_an_env_instance_without_the_previous_action_is_wrapped_and_its_copy_still_evaluates():
+    # As with SB3's DQN("MlpPolicy", env): the user's env object, passed in and used again afterwards.
+    for algo in (ADRQN, DDRQN):
+        env = gym.make("FlickerCartPole-v1")
+        model = trained(algo, env=env)
+        assert set(model.observation_space.spaces) == {OBS_KEY, PREV_ACTION_KEY}
+        mean, _ = evaluate_policy(model, env, n_eval_episodes=2, warn=False)  # the plain instance itself
+        assert mean > 0
+
+
+def test_a_vec_env_without_the_previous_action_gets_vec_prev_action():
+    venv = make_vec_env("CartPole-v1", n_envs=2, seed=0)
+    model = ADRQN("MlpLstmPolicy", venv, policy_kwargs=SMALL, seed=0, **FAST)
+    assert isinstance(model.get_env(), VecPrevAction)
+    model.learn(400)
+    buffer = model.replay_buffer
+    within = buffer.dones[:199] == 0  # step t + 1 continues the episode of step t: its previous action is t's action
+    np.testing.assert_array_equal(buffer.observations["prev_action"][1:200][within], buffer.actions[:199][within])
+    restarted = buffer.dones[:199] == 1
+    assert restarted.any() and (buffer.observations["prev_action"][1:200][restarted] == 0).all()  # the noop
+    mean, _ = evaluate_policy(model, venv, n_eval_episodes=2, warn=False)  # the user's plain VecEnv
+    assert mean > 0
+    get_vec_env_state(model.get_env())  # no state of its own: an exact-resume snapshot reads through it
+
+
+def test_vec_prev_action_gives_what_prev_action_wrapper_gives():
+    plain = make_vec_env("CartPole-v1", n_envs=2, seed=4)
+    wrapped = make_vec_env("CartPole-v1", n_envs=2, seed=4, wrapper_class=PrevActionWrapper)
+    vec = VecPrevAction(plain)
+    assert vec.observation_space == wrapped.observation_space
+    obs, obs_w = vec.reset(), wrapped.reset()
+    rng = np.random.default_rng(0)
+    ends = 0
+    for _ in range(120):
+        for key in obs:
+            np.testing.assert_array_equal(obs[key], obs_w[key])
+        actions = rng.integers(0, 2, size=2)
+        obs, _, dones, infos = vec.step(actions)
+        obs_w, _, dones_w, infos_w = wrapped.step(actions)
+        np.testing.assert_array_equal(dones, dones_w)
+        for i in np.flatnonzero(dones):
+            ends += 1
+            for key in obs:
+                np.testing.assert_array_equal(infos[i]["terminal_observation"][key], infos_w[i]["terminal_observation"][key])
+    assert ends >= 2
+
+
+def test_vec_prev_action_on_dict_observations_and_images():
+    venv = make_vec_env(lambda: FlickerObservation(TinyImageEnv(), 0.5), n_envs=1, seed=0)
+    model = ADRQN("CnnLstmPolicy", venv, policy_kwargs=dict(lstm_hidden_size=16), seed=0, **FAST)
+    model.learn(120)
+    plain_obs = venv.reset()
+    actions, state = model.predict(plain_obs, None, np.ones(1, dtype=bool), deterministic=True)
+    assert actions.shape == (1,) and len(state) == 3
+
+
+def test_the_envs_noop_action_is_what_plain_observations_start_with(tmp_path):
+    def wrapped_env():
+        return PrevActionWrapper(gym.make("FlickerCartPole-v1"), noop_action=1)
+
+    model = trained(env=make_vec_env(wrapped_env, n_envs=1, seed=0))
+    assert model.policy.noop_action == 1 and model.policy_kwargs["noop_action"] == 1
+    model.save(tmp_path / "model.zip")
+    loaded = ADRQN.load(tmp_path / "model.zip")
+    assert loaded.policy.noop_action == 1
+    play_side_by_side(loaded, gym.make("FlickerCartPole-v1"), wrapped_env(), 60)
+    assert trained().policy.noop_action == 0  # the wrapper's default: nothing added to policy_kwargs
+    assert "noop_action" not in trained().policy_kwargs
+
+
+def test_drqn_predicts_as_before_on_plain_observations():
+    model = trained(DRQN, env="CartPole-v1")
+    obs, _ = gym.make("CartPole-v1").reset(seed=0)
+    _, state = model.predict(obs, None, np.ones(1, dtype=bool))
+    assert len(state) == 2  # it is not fed the previous action: nothing to carry
+
+
+def test_what_a_plain_observation_cannot_be_completed_with():
+    model = trained()
+    obs, _ = gym.make("FlickerCartPole-v1").reset(seed=0)
+    start, middle = np.ones(1, dtype=bool), np.zeros(1, dtype=bool)
+    _, state = model.predict(obs, None, start)
+    with pytest.raises(ValueError, match="state has no previous action"):
+        model.predict(obs, state[:2], middle)  # an (h, c) state in the middle of an episode
+    with pytest.raises(ValueError, match="previous action of each of the 1 env"):
+        model.predict(obs, (state[0], state[1], np.array([0, 1])), middle)
+    with pytest.raises(ValueError, match="not actions of"):
+        model.predict(obs, (state[0], state[1], np.array([5])), middle)
+    model.predict(obs, state[:2], start)  # at an episode start the previous action is the noop: no state needed
+    with pytest.raises(ValueError, match="expected an array"):
+        model.predict({"obs": obs}, state, middle)
+    rewarded = ADRQN("MlpLstmPolicy", make_flicker_env("CartPole-v1", prev_reward=True), policy_kwargs=SMALL, **FAST)
+    with pytest.raises(ValueError, match="previous reward"):
+        rewarded.predict(obs, None, start)
+
+
+def test_vec_prev_action_refuses_what_it_cannot_do():
+    with pytest.raises(ValueError, match="VecNormalize inside"):
+        VecPrevAction(VecNormalize(make_vec_env("CartPole-v1", n_envs=1)))
+    with pytest.raises(ValueError, match="VecNormalize inside"):
+        ADRQN("MlpLstmPolicy", VecNormalize(make_vec_env("CartPole-v1", n_envs=1)))
+    with pytest.raises(ValueError, match="Discrete action space"):
+        VecPrevAction(make_vec_env("Pendulum-v1", n_envs=1))
+    with pytest.raises(ValueError, match="noop_action=2"):
+        VecPrevAction(make_vec_env("CartPole-v1", n_envs=1), noop_action=2)
+    with pytest.raises(ValueError, match="already has a 'prev_action' key"):
+        VecPrevAction(make_vec_env("CartPole-v1", n_envs=1, wrapper_class=PrevActionWrapper))
+
+
+def test_load_into_a_plain_env_adds_the_previous_action(tmp_path):
+    model = trained()
+    model.save(tmp_path / "model.zip")
+    for env in (gym.make("FlickerCartPole-v1"), make_vec_env("FlickerCartPole-v1", n_envs=2, seed=0)):
+        loaded = ADRQN.load(tmp_path / "model.zip", env=env)  # SB3 would refuse the spaces as they differ
+        assert loaded.get_env().observation_space == model.observation_space
+        loaded.learn(100, reset_num_timesteps=False)
+    positional = ADRQN.load(tmp_path / "model.zip", gym.make("FlickerCartPole-v1"))
+    assert positional.get_env().observation_space == model.observation_space
+
+    def wrapped_env():
+        return PrevActionWrapper(gym.make("FlickerCartPole-v1"), noop_action=1)
+
+    trained(env=make_vec_env(wrapped_env, n_envs=1, seed=0)).save(tmp_path / "noop1.zip")
+    loaded = ADRQN.load(tmp_path / "noop1.zip", env=make_vec_env("FlickerCartPole-v1", n_envs=1, seed=0))
+    assert loaded.get_env().noop_action == 1  # the saved policy's noop, so that training goes on as it began
+    drqn = trained(DRQN, env="CartPole-v1")
+    drqn.save(tmp_path / "drqn.zip")
+    assert DRQN.load(tmp_path / "drqn.zip", env=gym.make("CartPole-v1")).observation_space == drqn.observation_space
