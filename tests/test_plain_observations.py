@@ -7,9 +7,10 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from envs import TinyImageEnv
+from gymnasium import spaces
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
-from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNormalize
 
 from sb3_adrqn import ADRQN, DDRQN, DRQN
 from sb3_adrqn.common.env_state import get_vec_env_state
@@ -20,8 +21,31 @@ SMALL = dict(lstm_hidden_size=16, action_embedding_dim=8)
 FAST = dict(learning_starts=50, buffer_size=2000, target_update_interval=100, batch_size=8, gradient_steps=1, train_freq=2)
 
 
-def trained(algo=ADRQN, env="FlickerCartPole-v1", steps=300, **kwargs):
-    model = algo("MlpLstmPolicy", env, policy_kwargs=kwargs.pop("policy_kwargs", SMALL), seed=0, **FAST, **kwargs)
+class CountEnv(gym.Env):
+    """Box or Dict observations, ``Discrete(3, start)`` actions, episodes of 7 steps."""
+
+    def __init__(self, dict_obs=False, start=0):
+        self.action_space = spaces.Discrete(3, start=start)
+        box = spaces.Box(-1, 1, (2,), np.float32)
+        self.observation_space = spaces.Dict({"pos": box, "flag": spaces.Discrete(2)}) if dict_obs else box
+        self.dict_obs = dict_obs
+
+    def _obs(self):
+        x = self.np_random.uniform(-1, 1, 2).astype(np.float32)
+        return {"pos": x, "flag": int(self.t % 2)} if self.dict_obs else x
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.t = 0
+        return self._obs(), {}
+
+    def step(self, action):
+        self.t += 1
+        return self._obs(), float(action), False, self.t >= 7, {}
+
+
+def trained(algo=ADRQN, env="FlickerCartPole-v1", steps=300, policy="MlpLstmPolicy", **kwargs):
+    model = algo(policy, env, policy_kwargs=kwargs.pop("policy_kwargs", SMALL), seed=0, **FAST, **kwargs)
     return model.learn(steps)
 
 
@@ -37,7 +61,7 @@ def play_side_by_side(model, plain, wrapped, steps, deterministic=True, seed=3):
         action_plain, state_plain = model.predict(obs_plain, state_plain, start, deterministic=deterministic)
         np.random.seed(t)
         action_wrapped, state_wrapped = model.predict(obs_wrapped, state_wrapped, start, deterministic=deterministic)
-        assert action_plain == action_wrapped, t
+        assert np.array_equal(action_plain, action_wrapped), t
         np.testing.assert_array_equal(state_plain[0], state_wrapped[0])
         np.testing.assert_array_equal(state_plain[1], state_wrapped[1])
         assert len(state_plain) == 3 and len(state_wrapped) == 2
@@ -75,20 +99,40 @@ def test_evaluate_policy_on_a_plain_env_scores_as_on_the_wrapped_one():
     assert scores_plain == scores_wrapped
 
 
-def test_several_plain_envs_each_carry_their_own_previous_action():
+@pytest.mark.parametrize("deterministic", [True, False])
+def test_several_plain_envs_each_carry_their_own_previous_action(deterministic):
     model = trained()
+    model.exploration_rate = 0.5
     plain = make_flicker_env("CartPole-v1", n_envs=3, seed=1, prev_action=False)
     wrapped = make_flicker_env("CartPole-v1", n_envs=3, seed=1)
     obs_plain, obs_wrapped = plain.reset(), wrapped.reset()
     state_plain = state_wrapped = None
     starts = np.ones(3, dtype=bool)
-    for _ in range(60):
-        actions, state_plain = model.predict(obs_plain, state_plain, starts, deterministic=True)
-        actions_w, state_wrapped = model.predict(obs_wrapped, state_wrapped, starts, deterministic=True)
+    for t in range(60):
+        np.random.seed(t)
+        actions, state_plain = model.predict(obs_plain, state_plain, starts, deterministic=deterministic)
+        np.random.seed(t)
+        actions_w, state_wrapped = model.predict(obs_wrapped, state_wrapped, starts, deterministic=deterministic)
         np.testing.assert_array_equal(actions, actions_w)
         np.testing.assert_array_equal(state_plain[0], state_wrapped[0])
+        np.testing.assert_array_equal(state_plain[2], actions)
         obs_plain, _, starts, _ = plain.step(actions)
         obs_wrapped, _, _, _ = wrapped.step(actions)
+    assert starts is not None
+
+
+@pytest.mark.parametrize("dict_obs", [False, True])
+def test_dict_observations_and_actions_from_a_start(dict_obs):
+    # Discrete(3, start=1): the noop is the space's start (0 is not an action); Dict observations get the extra key.
+    policy = "MultiInputLstmPolicy" if dict_obs else "MlpLstmPolicy"
+    model = trained(env=CountEnv(dict_obs, start=1), policy=policy, steps=200)
+    assert model.policy.noop_action == 1 and model.get_env().get_attr("noop_action") == [1]
+    episodes = play_side_by_side(model, CountEnv(dict_obs, start=1), PrevActionWrapper(CountEnv(dict_obs, start=1)), 40)
+    assert episodes >= 5
+    if dict_obs:
+        obs, _ = CountEnv(True).reset(seed=0)
+        with pytest.raises(ValueError, match="a key 'extra' that the space has not"):
+            model.predict({**obs, "extra": 1}, None, np.ones(1, dtype=bool))
 
 
 def test_an_env_instance_without_the_previous_action_is_wrapped_and_its_copy_still_evaluates():
@@ -153,6 +197,18 @@ def test_the_envs_noop_action_is_what_plain_observations_start_with(tmp_path):
 
     model = trained(env=make_vec_env(wrapped_env, n_envs=1, seed=0))
     assert model.policy.noop_action == 1 and model.policy_kwargs["noop_action"] == 1
+    in_processes = ADRQN("MlpLstmPolicy", make_vec_env(wrapped_env, n_envs=2, vec_env_cls=SubprocVecEnv), **FAST)
+    assert in_processes.policy.noop_action == 1
+    in_processes.env.close()
+    vec = ADRQN("MlpLstmPolicy", VecPrevAction(make_vec_env("FlickerCartPole-v1", n_envs=1), noop_action=1), **FAST)
+    assert vec.policy.noop_action == 1  # a VecEnv wrapper, which SB3's get_attr does not see
+    given = ADRQN("MlpLstmPolicy", gym.make("FlickerCartPole-v1"), policy_kwargs=dict(noop_action=1), **FAST)
+    assert given.get_env().get_attr("noop_action") == [1]  # the wrapper it adds starts episodes as the policy does
+    with pytest.raises(ValueError, match="contradicts the env"):
+        ADRQN("MlpLstmPolicy", make_vec_env(wrapped_env, n_envs=1), policy_kwargs=dict(noop_action=0), **FAST)
+    mixed = [wrapped_env, lambda: PrevActionWrapper(gym.make("FlickerCartPole-v1"))]
+    with pytest.raises(ValueError, match="different previous actions"):
+        ADRQN("MlpLstmPolicy", DummyVecEnv(mixed), **FAST)
     model.save(tmp_path / "model.zip")
     loaded = ADRQN.load(tmp_path / "model.zip")
     assert loaded.policy.noop_action == 1
@@ -192,6 +248,8 @@ def test_vec_prev_action_refuses_what_it_cannot_do():
         VecPrevAction(VecNormalize(make_vec_env("CartPole-v1", n_envs=1)))
     with pytest.raises(ValueError, match="VecNormalize inside"):
         ADRQN("MlpLstmPolicy", VecNormalize(make_vec_env("CartPole-v1", n_envs=1)))
+    remedy = VecNormalize(make_vec_env("CartPole-v1", n_envs=1, wrapper_class=PrevActionWrapper), norm_obs_keys=["obs"])
+    ADRQN("MlpLstmPolicy", remedy, **FAST).learn(60)  # what the message proposes works
     with pytest.raises(ValueError, match="Discrete action space"):
         VecPrevAction(make_vec_env("Pendulum-v1", n_envs=1))
     with pytest.raises(ValueError, match="noop_action=2"):
@@ -219,3 +277,13 @@ def test_load_into_a_plain_env_adds_the_previous_action(tmp_path):
     drqn = trained(DRQN, env="CartPole-v1")
     drqn.save(tmp_path / "drqn.zip")
     assert DRQN.load(tmp_path / "drqn.zip", env=gym.make("CartPole-v1")).observation_space == drqn.observation_space
+
+
+def test_set_env_with_a_plain_env_adds_the_previous_action():
+    model = trained()
+    model.set_env(gym.make("FlickerCartPole-v1"))  # SB3's space check alone would refuse it
+    assert model.get_env().observation_space == model.observation_space  # PrevActionWrapper inside SB3's DummyVecEnv
+    model.learn(100, reset_num_timesteps=False)
+    model.set_env(make_vec_env("FlickerCartPole-v1", n_envs=1, seed=2))
+    assert isinstance(model.get_env(), VecPrevAction)
+    model.learn(100, reset_num_timesteps=False)

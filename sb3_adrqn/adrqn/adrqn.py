@@ -12,7 +12,6 @@ from functools import partial
 from pathlib import Path
 from typing import Any, ClassVar, Literal, TypeVar, cast
 
-import gymnasium as gym
 import numpy as np
 import torch as th
 from gymnasium import spaces
@@ -24,7 +23,8 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.save_util import json_to_data, open_path
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, RolloutReturn, Schedule, TrainFreq
 from stable_baselines3.common.utils import LinearSchedule
-from stable_baselines3.common.vec_env import VecEnv
+from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
+from stable_baselines3.common.vec_env.patch_gym import _patch_env
 from stable_baselines3.dqn import DQN
 from torch.nn import functional as F
 
@@ -48,7 +48,7 @@ from sb3_adrqn.common.buffers import (
 from sb3_adrqn.common.interrupts import deferred_sigint, handling_sigint
 from sb3_adrqn.common.torch_layers import split_observation_space
 from sb3_adrqn.common.type_aliases import RNNStates, SequenceBatch
-from sb3_adrqn.common.wrappers import PREV_ACTION_KEY, PREV_REWARD_KEY, PrevActionWrapper, VecPrevAction
+from sb3_adrqn.common.wrappers import PREV_ACTION_KEY, PREV_REWARD_KEY, PrevActionWrapper, VecPrevAction, check_noop_action
 
 SelfADRQN = TypeVar("SelfADRQN", bound="ADRQN")
 
@@ -306,7 +306,7 @@ class ADRQN(DQN):
             if lacks:
                 # Add the previous action this variant feeds. A user's copy of the env (or a plain one made from the
                 # same id) still works with predict and evaluate_policy: the state then carries the previous action.
-                env = PrevActionWrapper(env) if isinstance(env, gym.Env) else VecPrevAction(env)
+                env = _add_previous_action(env, (policy_kwargs or {}).get("noop_action"))
         if loss not in LOSSES:
             raise ValueError(f"loss must be one of {LOSSES}, got {loss!r}")
         buffer_size = check_integer("buffer_size", buffer_size, 1)
@@ -454,10 +454,19 @@ class ADRQN(DQN):
                 )
             if self.average_tau > 0:  # the policy keeps the average (saved with it), as SB3 hands use_sde to SAC's
                 self.policy_kwargs = {**self.policy_kwargs, "weight_average": True}
-            noop = self._env_noop_action()
-            if noop is not None and noop != 0 and "noop_action" not in self.policy_kwargs:
-                # The env's PrevActionWrapper starts episodes with another previous action than the policy's default:
-                # predict on observations without it must give the same.
+            noop, given = self._env_noop_action(), self.policy_kwargs.get("noop_action")
+            if noop is not None and given is not None and int(given) != noop:
+                raise ValueError(
+                    f"policy_kwargs['noop_action']={given!r} contradicts the env, whose previous action at episode "
+                    f"starts is {noop} (its PrevActionWrapper's noop_action): leave noop_action out of policy_kwargs"
+                )
+            if (
+                noop is not None
+                and given is None
+                and noop != check_noop_action(None, cast(spaces.Discrete, self.action_space))
+            ):
+                # The env starts episodes with another previous action than the policy's default: predict on
+                # observations without it must give the same (saved in policy_kwargs, so load keeps it).
                 self.policy_kwargs = {**self.policy_kwargs, "noop_action": noop}
             super()._setup_model()
         finally:
@@ -468,12 +477,40 @@ class ADRQN(DQN):
         self._rescale, self._unrescale = (value_rescale, inverse_value_rescale) if self.value_rescaling else (_same, _same)
         self._window_priorities = partial(host_priorities, eta=self.priority_eta) if self.prioritized else _no_priorities
 
+    def set_env(self, env: GymEnv, force_reset: bool = True) -> None:
+        """
+        SB3's ``set_env``; an env without the previous action that this model is fed gets it (``PrevActionWrapper``
+        or :class:`~sb3_adrqn.common.wrappers.VecPrevAction` around it, from the policy's ``noop_action``), as the
+        constructor and ``load`` add it.
+        """
+        if (
+            split_observation_space(self.observation_space)[1] is not None
+            and split_observation_space(env.observation_space)[1] is None
+        ):
+            env = _add_previous_action(env, self.policy.noop_action)
+        super().set_env(env, force_reset)
+
     def _env_noop_action(self) -> int | None:
-        """The ``noop_action`` of the envs' ``PrevActionWrapper`` (``None`` without an env, the wrapper, or one value)."""
-        if self.env is None or not self.env.has_attr("noop_action"):
+        """
+        The previous action the env reports at episode starts: the ``noop_action`` of its :class:`VecPrevAction`, or
+        of the ``PrevActionWrapper`` of its envs (``None`` without an env or either wrapper).
+
+        :raises ValueError: if the envs' wrappers disagree.
+        """
+        venv = self.env
+        while isinstance(venv, VecEnvWrapper):  # SB3's get_attr reads the envs only, never a VecEnv wrapper
+            if isinstance(venv, VecPrevAction):
+                return venv.noop_action
+            venv = venv.venv
+        if self.env is None or not all(self.env.env_is_wrapped(PrevActionWrapper)):
             return None
         values = {int(value) for value in self.env.get_attr("noop_action")}
-        return values.pop() if len(values) == 1 else None
+        if len(values) > 1:
+            raise ValueError(
+                f"The envs' PrevActionWrappers start episodes with different previous actions ({sorted(values)}): "
+                "give them one noop_action"
+            )
+        return values.pop()
 
     # -- acting --------------------------------------------------------------------------------------------------
     def predict(
@@ -680,10 +717,11 @@ class ADRQN(DQN):
         for name, value in LEGACY_DEFAULTS.items():  # a file saved before the attribute existed: its old behaviour
             if name not in kwargs and name not in _saved_attribute_names(path):
                 kwargs[name] = value
+        custom_objects = args[2] if len(args) > 2 else kwargs.get("custom_objects")  # SB3: (env, device, custom_objects)
         if args and args[0] is not None:  # a plain env gets the previous action the model was trained with
-            args = (_with_saved_previous_action(args[0], path), *args[1:])
+            args = (_with_saved_previous_action(args[0], path, custom_objects), *args[1:])
         elif kwargs.get("env") is not None:
-            kwargs["env"] = _with_saved_previous_action(kwargs["env"], path)
+            kwargs["env"] = _with_saved_previous_action(kwargs["env"], path, custom_objects)
         try:
             return super().load(path, *args, **kwargs)
         except ValueError:
@@ -994,7 +1032,7 @@ def _saved_attribute_names(path: Any) -> set[str]:
     return set(_saved_data(path))
 
 
-def _with_saved_previous_action(env: GymEnv, path: Any) -> GymEnv:
+def _with_saved_previous_action(env: GymEnv, path: Any, custom_objects: dict[str, Any] | None = None) -> GymEnv:
     """
     ``env`` to load the model at ``path`` into: with the previous action added (``PrevActionWrapper`` around a
     ``gym.Env``, :class:`VecPrevAction` around a ``VecEnv``, starting episodes with the saved policy's ``noop_action``)
@@ -1004,15 +1042,26 @@ def _with_saved_previous_action(env: GymEnv, path: Any) -> GymEnv:
         return env
     data = _saved_data(path)
     try:
-        saved = json_to_data(json.dumps({key: data[key] for key in ("observation_space", "policy_kwargs") if key in data}))
+        with warnings.catch_warnings():  # SB3's load warns once, for the whole file
+            warnings.simplefilter("ignore")
+            text = json.dumps({key: data[key] for key in ("observation_space", "policy_kwargs") if key in data})
+            saved = json_to_data(text, custom_objects=custom_objects)
     except Exception:  # noqa: BLE001  (unreadable here: SB3's load reports the file as it does)
         return env
     space = saved.get("observation_space")
     if not isinstance(space, spaces.Dict) or PREV_ACTION_KEY not in space.spaces or PREV_REWARD_KEY in space.spaces:
         return env
-    noop = (saved.get("policy_kwargs") or {}).get("noop_action")
-    noop = 0 if noop is None else int(noop)
-    return PrevActionWrapper(env, noop_action=noop) if isinstance(env, gym.Env) else VecPrevAction(env, noop_action=noop)
+    return _add_previous_action(env, (saved.get("policy_kwargs") or {}).get("noop_action"))
+
+
+def _add_previous_action(env: GymEnv, noop_action: int | None = None) -> GymEnv:
+    """
+    ``env`` with the previous action in its observations: :class:`VecPrevAction` around a ``VecEnv``,
+    ``PrevActionWrapper`` around a ``gym.Env`` (patched to gymnasium's API first, as SB3 patches the envs it wraps).
+    """
+    if isinstance(env, VecEnv):
+        return VecPrevAction(env, noop_action=noop_action)
+    return PrevActionWrapper(_patch_env(env), noop_action=noop_action)
 
 
 def meta_attributes(meta: dict[str, Any]) -> dict[str, Any]:

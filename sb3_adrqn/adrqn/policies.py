@@ -29,7 +29,7 @@ from sb3_adrqn.adrqn.acting_cache import (
 from sb3_adrqn.common.normalization import RunningObservationNormalizer, check_normalizable
 from sb3_adrqn.common.torch_layers import ActionObservationExtractor, PaperCNN, split_observation_space
 from sb3_adrqn.common.type_aliases import RNNStates, SequenceBatch, TorchRNNStates
-from sb3_adrqn.common.wrappers import OBS_KEY, PREV_ACTION_KEY, PREV_REWARD_KEY
+from sb3_adrqn.common.wrappers import OBS_KEY, PREV_ACTION_KEY, PREV_REWARD_KEY, check_noop_action
 
 ActionInput = Literal["coupled", "decoupled", "none"]
 #: Inside the network, the recurrent streams stay apart: one ``(h, c)`` per LSTM (one, or DDRQN's two), and the
@@ -658,8 +658,8 @@ class RecurrentDQNPolicy(BasePolicy):
         algorithm updates it, ``predict`` does not). Off here (the policy's default, which files saved before the
         option load with).
     :param noop_action: The previous action at episode starts, as the env's ``PrevActionWrapper`` reports it
-        (``noop_action``), for :meth:`predict` on observations without the previous action; ``None``: 0, the
-        wrapper's default (the action space's ``start`` if 0 is not an action). The algorithm reads it from the env.
+        (``noop_action``), for :meth:`predict` on observations without the previous action; ``None``: the wrapper's
+        default (0, or the action space's ``start`` if 0 is not an action). The algorithm reads it from the env.
     """
 
     q_net: RecurrentQNetwork
@@ -693,11 +693,7 @@ class RecurrentDQNPolicy(BasePolicy):
     ) -> None:
         if not isinstance(action_space, spaces.Discrete):
             raise ValueError(f"RecurrentDQNPolicy needs a Discrete action space, got {action_space}")
-        start, n_actions = int(action_space.start), int(action_space.n)
-        if noop_action is None:
-            noop_action = 0 if start <= 0 < start + n_actions else start  # PrevActionWrapper's default where it is valid
-        if not start <= int(noop_action) < start + n_actions:
-            raise ValueError(f"noop_action={noop_action} is not an action of {action_space}")
+        noop_action = check_noop_action(noop_action, action_space)  # None: PrevActionWrapper's default
         if action_input not in ACTION_INPUTS:
             raise ValueError(f"action_input must be one of {ACTION_INPUTS}, got {action_input!r}")
         if lstm_hidden_size is None or action_embedding_dim is None:
@@ -733,7 +729,7 @@ class RecurrentDQNPolicy(BasePolicy):
         self.normalize_observations = bool(normalize_observations)
         #: The previous action at episode starts (``PrevActionWrapper``'s ``noop_action``) that :meth:`predict` gives
         #: the network for observations without the previous action.
-        self.noop_action = int(noop_action)
+        self.noop_action = noop_action
         #: With ``normalize_observations``: the running statistics that every network of this policy normalises the
         #: observation part of its inputs by (saved with the weights: buffers of the policy).
         self.observation_normalizer: RunningObservationNormalizer | None = None
@@ -993,6 +989,11 @@ class RecurrentDQNPolicy(BasePolicy):
         vectorized, n_envs = False, 1
         items = part.items() if isinstance(part, Mapping) else [(None, part)]
         for key, value in items:  # as SB3's obs_to_tensor reads them (channel-last images transposed first)
+            if key is not None and key not in cast(spaces.Dict, obs_space).spaces:
+                raise ValueError(
+                    f"The observation does not match the policy's observation space {self.observation_space}: it has "
+                    f"a key {key!r} that the space has not"
+                )
             key_space = obs_space if key is None else cast(spaces.Dict, obs_space).spaces[key]
             array = maybe_transpose(np.asarray(value), key_space) if is_image_space(key_space) else np.asarray(value)
             if is_vectorized_observation(array, key_space):

@@ -110,8 +110,16 @@ class BinaryToImage(gym.ObservationWrapper):
         return (np.asarray(observation) > 0).astype(np.uint8) * np.uint8(255)
 
 
-def _check_noop_action(noop_action: int, action_space: spaces.Discrete) -> int:
+def check_noop_action(noop_action: int | None, action_space: spaces.Discrete) -> int:
+    """
+    The action reported as "previous" at episode starts: ``noop_action`` if it is an action of ``action_space``, and
+    for ``None`` 0 (Atari's NOOP), or the space's ``start`` if 0 is not one of its actions.
+
+    :raises ValueError: if ``noop_action`` is not an action of ``action_space``.
+    """
     start, n_actions = int(action_space.start), int(action_space.n)
+    if noop_action is None:
+        return 0 if start <= 0 < start + n_actions else start
     if not start <= int(noop_action) < start + n_actions:
         raise ValueError(f"noop_action={noop_action} is not an action of {action_space}")
     return int(noop_action)
@@ -155,11 +163,11 @@ class PrevActionWrapper(gym.Wrapper):
         which the policies feed to the action embedding beside the previous action.
     """
 
-    def __init__(self, env: gym.Env, noop_action: int = 0, prev_reward: bool = False) -> None:
+    def __init__(self, env: gym.Env, noop_action: int | None = None, prev_reward: bool = False) -> None:
         super().__init__(env)
         if not isinstance(env.action_space, spaces.Discrete):
             raise ValueError(f"PrevActionWrapper requires a Discrete action space, got {env.action_space}")
-        self.noop_action = _check_noop_action(noop_action, env.action_space)
+        self.noop_action = check_noop_action(noop_action, env.action_space)
         self.prev_reward = prev_reward
         # The key stores the action index in [0, n) so that SB3 one-hot encodes it.
         self._start = int(env.action_space.start)
@@ -194,11 +202,13 @@ class VecPrevAction(VecEnvWrapper):
 
     :param venv: A ``VecEnv`` with a ``Discrete`` action space, without ``VecNormalize`` inside (SB3 stores
         ``VecNormalize``'s original observations, which would lack the previous action: put
-        :class:`PrevActionWrapper` in each env instead, e.g. ``make_vec_env(..., wrapper_class=PrevActionWrapper)``).
-    :param noop_action: Action reported as "previous" at the start of an episode.
+        :class:`PrevActionWrapper` in each env instead, e.g. ``VecNormalize(make_vec_env(..., wrapper_class=
+        PrevActionWrapper), norm_obs_keys=["obs"])``).
+    :param noop_action: Action reported as "previous" at the start of an episode (``None``: 0, or the action space's
+        ``start`` if 0 is not an action).
     """
 
-    def __init__(self, venv: VecEnv, noop_action: int = 0) -> None:
+    def __init__(self, venv: VecEnv, noop_action: int | None = None) -> None:
         if not isinstance(venv.action_space, spaces.Discrete):
             raise ValueError(f"VecPrevAction requires a Discrete action space, got {venv.action_space}")
         inner: VecEnv = venv
@@ -206,11 +216,11 @@ class VecPrevAction(VecEnvWrapper):
             if isinstance(inner, VecNormalize):
                 raise ValueError(
                     "The VecEnv has a VecNormalize inside, whose original observations (what SB3 stores) would lack the "
-                    "previous action: wrap each env with PrevActionWrapper instead, e.g. make_vec_env(env_id, "
-                    "wrapper_class=PrevActionWrapper), then VecNormalize"
+                    "previous action: wrap each env with PrevActionWrapper instead and normalise the observation key "
+                    "only, e.g. VecNormalize(make_vec_env(env_id, wrapper_class=PrevActionWrapper), norm_obs_keys=['obs'])"
                 )
             inner = inner.venv
-        self.noop_action = _check_noop_action(noop_action, venv.action_space)
+        self.noop_action = check_noop_action(noop_action, venv.action_space)
         self._start = int(venv.action_space.start)
         self._nested = not isinstance(venv.observation_space, spaces.Dict)
         super().__init__(venv, observation_space=with_previous_action_space(venv.observation_space, venv.action_space))
