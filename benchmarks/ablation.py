@@ -1,5 +1,6 @@
-"""Ablation of the R2D2-style options: ADRQN as in the paper, each option switched on alone, and all of them together
-("R2D2-style"), several seeds each, on a flickering POMDP. Writes a section of docs/results.md.
+"""Ablation of the R2D2-style options: ADRQN as in the paper (every option off, whatever the defaults of today switch
+on), each option switched on alone, and all of them together ("R2D2-style"), several seeds each, on a flickering
+POMDP. Writes a section of docs/results.md.
 
     python benchmarks/ablation.py --env CartPole-v1 --timesteps 50000 --seeds 0 1 2
     python benchmarks/ablation.py --env MinAtar/Breakout-v1 --timesteps 30000 --seeds 0 1 2
@@ -19,32 +20,53 @@ from pathlib import Path
 import numpy as np
 from _report import read_section, table_rows, write_section  # benchmarks/ is on sys.path when run as a script
 
+from sb3_adrqn import paper_hyperparameters
 from sb3_adrqn.suite import Job, run_jobs
 
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "docs" / "results.md"
 
+#: The options that the table switches, as the paper has them (all off: one-step targets, zero-state uniform windows,
+#: no value rescaling...), on top of the ``sb3-adrqn train`` defaults for the env, which switch some of them on.
+OPTIONS_OFF: dict = {
+    **{
+        key: paper_hyperparameters(1)[key]
+        for key in ("double_q", "value_rescaling", "n_steps", "burn_in", "stored_state", "prioritized")
+    },
+    "policy_kwargs": {"dueling": False},
+}
+#: The options switched on together in the last row.
+R2D2_STYLE: dict = {
+    "double_q": True,
+    "value_rescaling": True,
+    "policy_kwargs": {"dueling": True},
+    "n_steps": 3,
+    "burn_in": 5,
+    "stored_state": True,
+    "prioritized": True,
+}
+
+
+def _options(**switched_on) -> dict:
+    return {
+        **OPTIONS_OFF,
+        **switched_on,
+        "policy_kwargs": {**OPTIONS_OFF["policy_kwargs"], **switched_on.get("policy_kwargs", {})},
+    }
+
+
 #: name -> (ADRQN keyword overrides on top of the ``sb3-adrqn train`` defaults, feed the previous reward)
 CONFIGS: dict[str, tuple[dict, bool]] = {
-    "paper": ({}, False),
-    "double_q": ({"double_q": True}, False),
-    "dueling": ({"policy_kwargs": {"dueling": True}}, False),
-    "n_steps=3": ({"n_steps": 3}, False),
-    "burn_in=5": ({"burn_in": 5}, False),
-    "stored_state": ({"stored_state": True}, False),
-    "prioritized": ({"prioritized": True}, False),
-    "prev_reward": ({}, True),
-    "R2D2-style": (
-        {
-            "double_q": True,
-            "policy_kwargs": {"dueling": True},
-            "n_steps": 3,
-            "burn_in": 5,
-            "stored_state": True,
-            "prioritized": True,
-        },
-        True,
-    ),
+    "paper": (_options(), False),
+    "double_q": (_options(double_q=True), False),
+    "dueling": (_options(policy_kwargs={"dueling": True}), False),
+    "value_rescaling": (_options(value_rescaling=True), False),
+    "n_steps=3": (_options(n_steps=3), False),
+    "burn_in=5": (_options(burn_in=5), False),
+    "stored_state": (_options(stored_state=True), False),
+    "prioritized": (_options(prioritized=True), False),
+    "prev_reward": (_options(), True),
+    "R2D2-style": (_options(**R2D2_STYLE), True),
 }
 
 
@@ -109,6 +131,11 @@ def main():
                     f"The {section_id} table in {RESULTS} was made with other settings "
                     f"({made_by.group(0) if made_by else 'unknown'}); rerun every option with {cmd}"
                 )
+            if "the paper's options (`paper`:" not in previous:
+                raise SystemExit(
+                    f"The {section_id} table in {RESULTS} was made before the paper's options were set explicitly "
+                    f"(on top of the train defaults of its date); rerun every option with {cmd}"
+                )
             kept = {name: row for name, row in table_rows(previous).items() if name in CONFIGS and name not in args.configs}
     start = time.time()
     jobs = [
@@ -171,9 +198,12 @@ def main():
     )
     section = (
         f"<!-- {section_id} -->\n## Ablation on {args.env}, flicker {args.flicker:g}: the R2D2-style options\n\n"
-        f"ADRQN with the `sb3-adrqn train` defaults for this env ({args.timesteps} steps, seeds {args.seeds}), each "
-        "option switched on alone, and all of them together (`R2D2-style`: double_q, dueling, n_steps=3, burn_in=5, "
-        "stored_state, prioritized, prev_reward). Score: mean of "
+        f"ADRQN with the `sb3-adrqn train` defaults for this env ({args.timesteps} steps, seeds {args.seeds}) and the "
+        "paper's options (`paper`: "
+        + ", ".join(f"{key}={value}" for key, value in OPTIONS_OFF.items() if key != "policy_kwargs")
+        + ", no dueling head, no previous reward), each option switched on alone, and all of them together "
+        "(`R2D2-style`: double_q, dueling, value_rescaling, n_steps=3, burn_in=5, stored_state, prioritized, "
+        "prev_reward). Score: mean of "
         f"{args.episodes} greedy test episodes on separately seeded envs, per seed. {args.workers} runs in parallel on "
         f"{os.cpu_count()} CPU cores, one torch thread each; {sum(r['train_seconds'] for r in results) / 60:.0f} training "
         f"minutes in all ({minutes:.0f} minutes of wall time for this invocation, which reuses finished runs). "

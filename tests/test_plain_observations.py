@@ -287,3 +287,14 @@ def test_set_env_with_a_plain_env_adds_the_previous_action():
     model.set_env(make_vec_env("FlickerCartPole-v1", n_envs=1, seed=2))
     assert isinstance(model.get_env(), VecPrevAction)
     model.learn(100, reset_num_timesteps=False)
+
+
+def test_eval_callback_on_a_plain_eval_env(tmp_path):
+    from stable_baselines3.common.callbacks import EvalCallback
+
+    model = ADRQN("MlpLstmPolicy", make_vec_env("FlickerCartPole-v1", n_envs=2, seed=0), policy_kwargs=SMALL, **FAST)
+    evaluation = EvalCallback(gym.make("FlickerCartPole-v1"), eval_freq=50, n_eval_episodes=2, log_path=str(tmp_path))
+    with pytest.warns(UserWarning, match="not of the same type"):  # SB3's note on VecPrevAction against DummyVecEnv
+        model.learn(300, callback=evaluation)
+    scores = np.load(tmp_path / "evaluations.npz")["results"]
+    assert scores.shape == (3, 2) and (scores > 0).all()
