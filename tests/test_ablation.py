@@ -2,27 +2,15 @@
 
 from __future__ import annotations
 
-import importlib.util
-import sys
-from pathlib import Path
-
 import pytest
+from benchmark_scripts import load_benchmark
 
 from sb3_adrqn.experiments import default_hyperparams
-
-ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="module")
 def ablation():
-    sys.path.insert(0, str(ROOT / "benchmarks"))  # the script imports its sibling _report, as when run
-    try:
-        spec = importlib.util.spec_from_file_location("ablation", ROOT / "benchmarks" / "ablation.py")
-        module = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(module)
-    finally:
-        sys.path.remove(str(ROOT / "benchmarks"))
-    return module
+    return load_benchmark("ablation")  # it imports its sibling _report, as when run
 
 
 def effective(env_id, overrides):

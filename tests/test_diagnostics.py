@@ -2,26 +2,17 @@
 
 from __future__ import annotations
 
-import importlib.util
-import sys
-from pathlib import Path
-
 import gymnasium as gym
 import numpy as np
 import pytest
+from benchmark_scripts import load_benchmark
 
 import sb3_adrqn  # noqa: F401  (registers the ids)
-
-ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="module")
 def sweep():
-    spec = importlib.util.spec_from_file_location("defaults_sweep", ROOT / "benchmarks" / "defaults_sweep.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules["defaults_sweep"] = module
-    spec.loader.exec_module(module)
-    return module
+    return load_benchmark("defaults_sweep", register=True)
 
 
 @pytest.mark.parametrize("env_id", ["CartPole-v1", "CartPoleNoVel-v1", "FlickerCartPole-v1"])

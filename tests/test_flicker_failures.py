@@ -1,6 +1,5 @@
 """``benchmarks/flicker_failures.py``: how greedy flickering-CartPole episodes end, and the pole-fall hazard."""
 
-import importlib.util
 import subprocess
 import sys
 from pathlib import Path
@@ -8,6 +7,7 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import pytest
+from benchmark_scripts import load_benchmark
 
 from sb3_adrqn import ADRQN
 from sb3_adrqn.wrappers import FlickerObservation, PrevActionWrapper
@@ -16,15 +16,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def _script():
-    spec = importlib.util.spec_from_file_location("flicker_failures", ROOT / "benchmarks" / "flicker_failures.py")
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    sys.path.insert(0, str(ROOT / "benchmarks"))  # the script imports its sibling defaults_sweep, as when run
-    try:
-        spec.loader.exec_module(module)
-    finally:
-        sys.path.remove(str(ROOT / "benchmarks"))
-    return module
+    return load_benchmark("flicker_failures")  # it imports its sibling defaults_sweep, as when run
 
 
 @pytest.fixture(scope="module")

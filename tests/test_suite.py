@@ -8,6 +8,7 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import pytest
+from benchmark_scripts import load_benchmark
 from stable_baselines3.common.env_util import make_vec_env
 
 import sb3_adrqn  # registers TMaze-v0
@@ -240,10 +241,7 @@ def test_run_jobs_skips_jobs_whose_done_file_matches_and_reports_failures(tmp_pa
 
 
 def _load_cli():
-    spec = importlib.util.spec_from_file_location("pomdp_suite", ROOT / "benchmarks" / "pomdp_suite.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_benchmark("pomdp_suite")
 
 
 # --------------------------------------------------------------------------------------------------------------------

@@ -2,21 +2,16 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 from pathlib import Path
 
 import pytest
-
-ROOT = Path(__file__).resolve().parents[1]
+from benchmark_scripts import load_benchmark
 
 
 @pytest.fixture(scope="module")
 def outcomes():
-    spec = importlib.util.spec_from_file_location("tmaze_outcomes", ROOT / "benchmarks" / "tmaze_outcomes.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_benchmark("tmaze_outcomes")
 
 
 def write_run(folder: Path, algo: str, seed: int, episodes: list[tuple[float, int]], done: bool = True) -> None:
