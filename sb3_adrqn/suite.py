@@ -636,6 +636,12 @@ SINCE_PRIORITIZED: tuple[Algo, ...] = (
         "later to about 0.7; `adrqn_no_rescaling` measures the same on the T-maze",
         value_rescaling=False,
     ),
+    ADRQN_DEFAULTS.variant(
+        "adrqn_updates256",
+        "sb3_adrqn `ADRQN`, library defaults but twice the updates per 256-step phase (`gradient_steps=256`: a replay "
+        "ratio of 640 trained steps per env step instead of 320), previous action through `PrevActionWrapper`",
+        gradient_steps=256,
+    ),
 )
 ALGOS: dict[str, Algo] = {
     algo.name: _uniform(_one_step(algo))
