@@ -730,6 +730,8 @@ class RecurrentDQNPolicy(BasePolicy):
         #: The previous action at episode starts (``PrevActionWrapper``'s ``noop_action``) that :meth:`predict` gives
         #: the network for observations without the previous action.
         self.noop_action = noop_action
+        # Whether the observations carry the previous action (read once: predict asks on every step).
+        self._fed_previous_action = split_observation_space(observation_space)[1] is not None
         #: With ``normalize_observations``: the running statistics that every network of this policy normalises the
         #: observation part of its inputs by (saved with the weights: buffers of the policy).
         self.observation_normalizer: RunningObservationNormalizer | None = None
@@ -956,7 +958,7 @@ class RecurrentDQNPolicy(BasePolicy):
 
         :param observation: An observation as ``predict`` takes it.
         """
-        if split_observation_space(self.observation_space)[1] is None:
+        if not self._fed_previous_action:
             return False
         return not isinstance(observation, Mapping) or PREV_ACTION_KEY not in observation
 
