@@ -642,6 +642,20 @@ SINCE_PRIORITIZED: tuple[Algo, ...] = (
         "ratio of 640 trained steps per env step instead of 320), previous action through `PrevActionWrapper`",
         gradient_steps=256,
     ),
+    ADRQN_DEFAULTS.variant(
+        "adrqn_lstm128_per",
+        "sb3_adrqn `ADRQN`, library defaults (prioritised windows) but a 128-unit LSTM "
+        "(`policy_kwargs=dict(lstm_hidden_size=128)`; `adrqn_lstm128` measures it with uniform windows), previous "
+        "action through `PrevActionWrapper`",
+        policy_kwargs={"lstm_hidden_size": 128},
+    ),
+    ADRQN_DEFAULTS.variant(
+        "adrqn_head64",
+        "sb3_adrqn `ADRQN`, library defaults plus a 64-unit hidden layer in the Q head after the LSTM "
+        "(`policy_kwargs=dict(net_arch=[64])`): capacity between memory and values instead of a wider memory, previous "
+        "action through `PrevActionWrapper`",
+        policy_kwargs={"net_arch": [64]},
+    ),
 )
 ALGOS: dict[str, Algo] = {
     algo.name: _uniform(_one_step(algo))

@@ -12,7 +12,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 from sb3_adrqn import ADRQN, DDRQN, DRQN
 from sb3_adrqn.adrqn.policies import MlpLstmPolicy, MultiInputLstmPolicy
 from sb3_adrqn.common.buffers import RecurrentSequenceReplayBuffer
-from sb3_adrqn.common.torch_layers import PaperCNN
+from sb3_adrqn.common.torch_layers import PaperCNN, has_previous_action, split_observation_space
 from sb3_adrqn.wrappers import PrevActionWrapper
 
 SMALL = dict(lstm_hidden_size=16, action_embedding_dim=8)
@@ -410,3 +410,26 @@ def test_extend_with_dict_observations():
     for key in space.spaces:
         np.testing.assert_array_equal(buffer.observations[key], one_by_one.observations[key])
     np.testing.assert_array_equal(buffer.actions, one_by_one.actions)
+
+
+@pytest.mark.parametrize(
+    "space, obs_part, has_prev",
+    [
+        (BOX, BOX, False),
+        (spaces.Dict({"obs": BOX, "prev_action": spaces.Discrete(3)}), BOX, True),
+        (spaces.Dict({"obs": BOX, "prev_action": spaces.Discrete(3), "prev_reward": BOX}), BOX, True),
+        (spaces.Dict({"a": BOX, "b": BOX}), spaces.Dict({"a": BOX, "b": BOX}), False),
+        (spaces.Dict({"a": BOX, "b": BOX, "prev_action": spaces.Discrete(2)}), spaces.Dict({"a": BOX, "b": BOX}), True),
+    ],
+)
+def test_split_observation_space(space: spaces.Space, obs_part: spaces.Space, has_prev: bool) -> None:
+    """The observation part is what the extractor sees; the previous action (and reward) is split off."""
+    assert split_observation_space(space)[0] == obs_part
+    assert has_previous_action(space) is has_prev
+
+
+def test_split_observation_space_errors() -> None:
+    with pytest.raises(ValueError, match="'prev_action' must be a Discrete space"):
+        split_observation_space(spaces.Dict({"obs": BOX, "prev_action": BOX}))
+    with pytest.raises(ValueError, match="no observation besides the previous action"):
+        has_previous_action(spaces.Dict({"prev_action": spaces.Discrete(2)}))

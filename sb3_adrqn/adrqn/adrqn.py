@@ -46,7 +46,7 @@ from sb3_adrqn.common.buffers import (
     upgrade_saved_attributes,
 )
 from sb3_adrqn.common.interrupts import deferred_sigint, handling_sigint
-from sb3_adrqn.common.torch_layers import split_observation_space
+from sb3_adrqn.common.torch_layers import has_previous_action
 from sb3_adrqn.common.type_aliases import RNNStates, SequenceBatch
 from sb3_adrqn.common.wrappers import PREV_ACTION_KEY, PREV_REWARD_KEY, PrevActionWrapper, VecPrevAction, check_noop_action
 
@@ -302,7 +302,7 @@ class ADRQN(DQN):
             if not isinstance(env.action_space, spaces.Discrete):
                 raise ValueError(f"{type(self).__name__} only supports Discrete action spaces, got {env.action_space}")
             wanted = (policy_kwargs or {}).get("action_input", self.default_action_input)
-            lacks = wanted != "none" and split_observation_space(env.observation_space)[1] is None
+            lacks = wanted != "none" and not has_previous_action(env.observation_space)
             if lacks:
                 # Add the previous action this variant feeds. A user's copy of the env (or a plain one made from the
                 # same id) still works with predict and evaluate_policy: the state then carries the previous action.
@@ -483,10 +483,7 @@ class ADRQN(DQN):
         or :class:`~sb3_adrqn.common.wrappers.VecPrevAction` around it, from the policy's ``noop_action``), as the
         constructor and ``load`` add it.
         """
-        if (
-            split_observation_space(self.observation_space)[1] is not None
-            and split_observation_space(env.observation_space)[1] is None
-        ):
+        if has_previous_action(self.observation_space) and not has_previous_action(env.observation_space):
             env = _add_previous_action(env, self.policy.noop_action)
         super().set_env(env, force_reset)
 
@@ -1038,7 +1035,7 @@ def _with_saved_previous_action(env: GymEnv, path: Any, custom_objects: dict[str
     ``gym.Env``, :class:`VecPrevAction` around a ``VecEnv``, starting episodes with the saved policy's ``noop_action``)
     when the model was trained with it and ``env`` lacks it, as the constructor adds it; else ``env`` itself.
     """
-    if split_observation_space(env.observation_space)[1] is not None:
+    if has_previous_action(env.observation_space):
         return env
     data = _saved_data(path)
     try:

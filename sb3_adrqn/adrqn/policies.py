@@ -27,7 +27,7 @@ from sb3_adrqn.adrqn.acting_cache import (
     upper_layers_step,
 )
 from sb3_adrqn.common.normalization import RunningObservationNormalizer, check_normalizable
-from sb3_adrqn.common.torch_layers import ActionObservationExtractor, PaperCNN, split_observation_space
+from sb3_adrqn.common.torch_layers import ActionObservationExtractor, PaperCNN, has_previous_action, split_observation_space
 from sb3_adrqn.common.type_aliases import RNNStates, SequenceBatch, TorchRNNStates
 from sb3_adrqn.common.wrappers import OBS_KEY, PREV_ACTION_KEY, PREV_REWARD_KEY, check_noop_action
 
@@ -731,7 +731,7 @@ class RecurrentDQNPolicy(BasePolicy):
         #: the network for observations without the previous action.
         self.noop_action = noop_action
         # Whether the observations carry the previous action (read once: predict asks on every step).
-        self._fed_previous_action = split_observation_space(observation_space)[1] is not None
+        self._fed_previous_action = has_previous_action(observation_space)
         #: With ``normalize_observations``: the running statistics that every network of this policy normalises the
         #: observation part of its inputs by (saved with the weights: buffers of the policy).
         self.observation_normalizer: RunningObservationNormalizer | None = None

@@ -136,6 +136,14 @@ def split_observation_space(observation_space: spaces.Space) -> tuple[spaces.Spa
     return observation_space, None
 
 
+def has_previous_action(observation_space: spaces.Space) -> bool:
+    """
+    Whether ``observation_space`` carries the previous action: the ``"prev_action"`` key that
+    :func:`split_observation_space` splits off.
+    """
+    return split_observation_space(observation_space)[1] is not None
+
+
 def _needs_dict(extractor_class: type[BaseFeaturesExtractor]) -> bool:
     """Whether ``extractor_class`` is known to take Dict spaces only (SB3's ``CombinedExtractor`` and its subclasses)."""
     return issubclass(extractor_class, CombinedExtractor)
