@@ -656,6 +656,24 @@ SINCE_PRIORITIZED: tuple[Algo, ...] = (
         "action through `PrevActionWrapper`",
         policy_kwargs={"net_arch": [64]},
     ),
+    ADRQN_DEFAULTS.variant(
+        "adrqn_phase64",
+        "sb3_adrqn `ADRQN`, library defaults but phases of 64 env steps (`train_freq=64, gradient_steps=32, "
+        "target_update_interval=64`): the same updates per env step, the target copied four times as often, so that "
+        "the values reach their fixed point in a quarter of the env steps; previous action through `PrevActionWrapper`",
+        train_freq=64,
+        gradient_steps=32,
+        target_update_interval=64,
+    ),
+    ADRQN_DEFAULTS.variant(
+        "adrqn_phase128",
+        "sb3_adrqn `ADRQN`, library defaults but phases of 128 env steps (`train_freq=128, gradient_steps=64, "
+        "target_update_interval=128`): the same updates per env step, the target copied twice as often; previous "
+        "action through `PrevActionWrapper`",
+        train_freq=128,
+        gradient_steps=64,
+        target_update_interval=128,
+    ),
 )
 ALGOS: dict[str, Algo] = {
     algo.name: _uniform(_one_step(algo))
