@@ -166,6 +166,11 @@ CONFIGS.update(
         "today-averages": {**CONFIGS["today"], "_averages": [1.0, 0.002, 0.001]},
         # Value rescaling compresses the values near 100 where the cart-centring gaps lie (see "0.3-noresc").
         "today-noresc": {**CONFIGS["today"], "value_rescaling": False},
+        # Each target copy is one step of value iteration: after k copies of the 3-step target the values see about
+        # 3k steps ahead, so with one copy per 256-step phase a 200-step horizon (where the cart drifts off the
+        # track) needs some 17k env steps. Phases of 64 steps with a quarter of the updates each (the same replay
+        # ratio) copy the target four times as often.
+        "today-phase64": {**CONFIGS["today"], "train_freq": 64, "gradient_steps": 32, "target_update_interval": 64},
     }
 )
 

@@ -7,6 +7,9 @@ intervals) and prints one markdown row per pair:
 
     python benchmarks/suite_pairs.py --output benchmarks/results/suite-ln-2026-12-15 \
         adrqn_ln:adrqn adrqn_ln:adrqn@CartPoleNoVel-v1,FlickerCartPole-v1
+
+Runs are scored by their final evaluation, or with ``--score early`` by the mean of their greedy curve evaluations in
+the first 60% of the budget (``suite.run_score``): how soon they learn.
 """
 
 import argparse
@@ -19,12 +22,18 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--output", type=Path, required=True, help="a suite records folder (runs under it)")
     parser.add_argument("--reps", type=int, default=2000, help="bootstrap replications")
+    parser.add_argument(
+        "--score",
+        choices=suite.RUN_SCORES,
+        default="final",
+        help="what a run is scored by: its final evaluation (default) or its early curve (suite.run_score)",
+    )
     parser.add_argument("pairs", nargs="+", help="X:Y for P(X > Y), optionally @task1,task2 (default: every task of both)")
     args = parser.parse_args()
     runs = suite.load_runs(args.output)
     tasks = sorted({r["task"] for r in runs})
     randoms = {t: suite.random_score(t, cache=args.output / "random_scores.json") for t in tasks}
-    print("| probability of improvement | tasks | runs per task | P(X > Y) [95% CI] |")
+    print(f"| probability of improvement ({args.score} scores) | tasks | runs per task | P(X > Y) [95% CI] |")
     print("|---|---|---|---|")
     for pair in args.pairs:
         names, _, on = pair.partition("@")
@@ -36,7 +45,7 @@ def main() -> None:
         if unknown:
             parser.error(f"{pair!r}: no runs of {', '.join(unknown)} under {args.output} (it has {', '.join(tasks)})")
         mine = [r for r in runs if r["algo"] in (x, y) and r["task"] in wanted]
-        p = suite.probability_of_improvement(mine, randoms, [(x, y)], reps=args.reps).get(f"{x}>{y}")
+        p = suite.probability_of_improvement(mine, randoms, [(x, y)], reps=args.reps, score=args.score).get(f"{x}>{y}")
         if p is None:
             print(f"| {x} > {y} | {', '.join(wanted)} | 0 | no task with runs of both |")
             continue

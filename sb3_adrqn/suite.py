@@ -674,6 +674,15 @@ SINCE_PRIORITIZED: tuple[Algo, ...] = (
         gradient_steps=64,
         target_update_interval=128,
     ),
+    ADRQN_DEFAULTS.variant(
+        "adrqn_phase32",
+        "sb3_adrqn `ADRQN`, library defaults but phases of 32 env steps (`train_freq=32, gradient_steps=16, "
+        "target_update_interval=32`): the same updates per env step, the target copied eight times as often; "
+        "previous action through `PrevActionWrapper`",
+        train_freq=32,
+        gradient_steps=16,
+        target_update_interval=32,
+    ),
 )
 ALGOS: dict[str, Algo] = {
     algo.name: _uniform(_one_step(algo))
@@ -1501,12 +1510,44 @@ class Aggregate:
     METRICS = ("IQM", "Median", "Mean", "Optimality gap")
 
 
-def _normalised_table(runs: list[dict[str, Any]], randoms: dict[str, float]) -> dict[tuple[str, str], dict[int, float]]:
+#: What :func:`probability_of_improvement` scores a run by (:func:`run_score`).
+RUN_SCORES = ("final", "early")
+#: ``"early"`` scores the greedy curve evaluations in this first share of a run's budget: 30k of CartPole's 50k steps,
+#: the mark of the issue's "first evaluation at 500 by 30k".
+EARLY_FRACTION = 0.6
+
+
+def run_score(run: dict[str, Any], score: str = "final") -> float:
+    """
+    One run's score, in the task's units.
+
+    :param run: A result of :func:`load_runs`.
+    :param score: ``"final"``: the final evaluation (the suite's score); ``"early"``: the mean of the greedy curve
+        evaluations in the first :data:`EARLY_FRACTION` of the budget, which tells how soon a run learns (an area
+        under the start of its learning curve).
+    :return: The score.
+    """
+    if score == "final":
+        return float(run["final_score"])
+    if score == "early":
+        points = [p["score"] for p in run["curve"] if p["timesteps"] <= EARLY_FRACTION * run["budget"]]
+        if not points:
+            raise ValueError(
+                f"{run['task']}/{run['algo']}/seed{run['seed']} has no curve evaluation in the first "
+                f"{EARLY_FRACTION:.0%} of its budget ({run['budget']} steps): no early score"
+            )
+        return float(np.mean(points))
+    raise ValueError(f"score must be one of {RUN_SCORES}, got {score!r}")
+
+
+def _normalised_table(
+    runs: list[dict[str, Any]], randoms: dict[str, float], score: str = "final"
+) -> dict[tuple[str, str], dict[int, float]]:
     table: dict[tuple[str, str], dict[int, float]] = {}
     for run in runs:
         spec = TASKS[run["task"]]
         table.setdefault((run["task"], run["algo"]), {})[run["seed"]] = float(
-            normalise(run["final_score"], randoms[run["task"]], spec.max_score)
+            normalise(run_score(run, score), randoms[run["task"]], spec.max_score)
         )
     return table
 
@@ -1585,9 +1626,10 @@ def probability_of_improvement(
     pairs: Sequence[tuple[str, str]],
     reps: int = 2000,
     seed: int = 0,
+    score: str = "final",
 ) -> dict[str, dict[str, Any]]:
     """
-    P(X > Y) of the normalised final scores for each pair, over the tasks where both have runs (the seeds they share),
+    P(X > Y) of the normalised scores for each pair, over the tasks where both have runs (the seeds they share),
     whatever else the runs hold: unlike :func:`aggregate`, a pair of algorithms that run on one task only (the
     T-maze entries) gets its probability too.
 
@@ -1596,11 +1638,14 @@ def probability_of_improvement(
     :param pairs: The ``(X, Y)`` pairs.
     :param reps: Bootstrap replications.
     :param seed: Seed of the bootstrap.
+    :param score: What a run is scored by (:func:`run_score`): ``"final"`` or ``"early"``.
     :return: ``"X>Y"`` → ``point``, 95% ``interval``, ``tasks``, ``runs`` per task; a pair with no task in common is left
         out.
     """
+    if score not in RUN_SCORES:
+        raise ValueError(f"score must be one of {RUN_SCORES}, got {score!r}")
     with _rliable_quiet():
-        return _improvement(_normalised_table(runs, randoms), pairs, reps, seed)
+        return _improvement(_normalised_table(runs, randoms, score), pairs, reps, seed)
 
 
 def _have_common_seeds(table: dict[tuple[str, str], dict[int, float]], task: str, names: Sequence[str]) -> bool:

@@ -325,6 +325,27 @@ def test_probability_of_improvement_covers_entries_of_one_task():
     assert p["interval"][0] <= 0.5 <= p["interval"][1]
 
 
+def test_early_score_is_the_mean_of_the_first_evaluations():
+    # "early": the mean greedy evaluation in the first 60% of the budget (5k-30k of 50k), how soon a run learns.
+    def run(algo, seed, scores):
+        curve = [{"timesteps": 5000 * (i + 1), "score": v} for i, v in enumerate(scores)]
+        return {"task": "CartPoleNoVel-v1", "algo": algo, "seed": seed, "budget": 50_000, "curve": curve, "final_score": 500.0}
+
+    soon = [run("adrqn_phase64", s, [100, 300, 500, 500, 500, 500, 500, 500, 500, 500]) for s in range(3)]
+    late = [run("adrqn", s, [100, 100, 100, 100, 100, 100, 500, 500, 500, 500]) for s in range(3)]
+    assert suite.run_score(soon[0], "early") == pytest.approx(2400 / 6)  # 5k..30k; 35k and later left out
+    assert suite.run_score(late[0], "early") == 100 and suite.run_score(late[0]) == 500.0
+    randoms = {"CartPoleNoVel-v1": 0.0}
+    pair = [("adrqn_phase64", "adrqn")]
+    assert suite.probability_of_improvement(soon + late, randoms, pair, 50)["adrqn_phase64>adrqn"]["point"] == 0.5
+    early = suite.probability_of_improvement(soon + late, randoms, pair, 50, score="early")
+    assert early["adrqn_phase64>adrqn"]["point"] == 1.0  # the same finals; one learns sooner
+    with pytest.raises(ValueError, match="score must be one of"):
+        suite.probability_of_improvement(soon + late, randoms, pair, 50, score="auc")
+    with pytest.raises(ValueError, match="no curve evaluation in the first 60%"):
+        suite.run_score({**late[0], "curve": [{"timesteps": 40_000, "score": 1.0}]}, "early")
+
+
 def test_aggregate_uses_the_seeds_common_to_the_compared_algorithms():
     a, b = "FlickerCartPole-v1", "CartPoleNoVel-v1"
     runs = _synthetic_runs({"adrqn": {a: [0.1, 0.2, 0.3], b: [0.4, 0.5]}, "dqn": {a: [0.0, 0.0], b: [0.0, 0.0, 0.0]}})
@@ -482,6 +503,11 @@ def test_suite_pairs_script_on_the_committed_records(capsys, monkeypatch):
     module.main()
     rows = capsys.readouterr().out.strip().splitlines()[-2:]
     assert rows[0].startswith("| ddrqn_ln > ddrqn_noln | CartPoleNoVel-v1 | 5 | ")
+    monkeypatch.setattr("sys.argv", ["suite_pairs.py", "--output", folder, "--reps", "50", "--score", "early", pairs[0]])
+    module.main()
+    early = capsys.readouterr().out.strip().splitlines()
+    assert early[0].startswith("| probability of improvement (early scores) |")
+    assert early[-1].startswith("| ddrqn_ln > ddrqn_noln | CartPoleNoVel-v1 | 5 | ")
     assert rows[1].startswith("| adrqn_zero_state > ddrqn_ln | CartPoleNoVel-v1 | 5 | ")
     for row in rows:
         point = float(row.split("|")[4].split()[0])
