@@ -1,6 +1,5 @@
 """The study runner (sb3_adrqn.suite) and its long-memory task (TMaze-v0)."""
 
-import importlib.util
 import json
 import os
 from pathlib import Path
@@ -492,9 +491,7 @@ def test_effective_hyperparameters_include_the_defaults():
 
 def test_suite_pairs_script_on_the_committed_records(capsys, monkeypatch):
     # benchmarks/suite_pairs.py: P(X > Y) for any pair on any tasks of a records folder, and a clear error otherwise.
-    spec = importlib.util.spec_from_file_location("suite_pairs", ROOT / "benchmarks" / "suite_pairs.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
+    module = load_benchmark("suite_pairs")
     folder = str(ROOT / "benchmarks" / "results" / "suite-ln-2026-12-15")
     # The second pair is no report pair.
     pairs = ["ddrqn_ln:ddrqn_noln@CartPoleNoVel-v1", "adrqn_zero_state:ddrqn_ln@CartPoleNoVel-v1"]
@@ -549,9 +546,7 @@ def test_report_only_covers_the_tasks_and_algorithms_asked_for(tmp_path, capsys)
 
 def test_tmaze_gaps_script_probes_the_greedy_values(capsys, monkeypatch):
     # benchmarks/tmaze_gaps.py: the greedy Q gaps along the optimal T-maze path during a suite entry's training.
-    spec = importlib.util.spec_from_file_location("tmaze_gaps", ROOT / "benchmarks" / "tmaze_gaps.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
+    module = load_benchmark("tmaze_gaps")
     args = ["tmaze_gaps.py", "--algo", "adrqn_starts32", "--timesteps", "512", "--every", "256"]
     monkeypatch.setattr("sys.argv", args)
     module.main()
