@@ -500,15 +500,15 @@ def test_suite_pairs_script_on_the_committed_records(capsys, monkeypatch):
     module.main()
     rows = capsys.readouterr().out.strip().splitlines()[-2:]
     assert rows[0].startswith("| ddrqn_ln > ddrqn_noln | CartPoleNoVel-v1 | 5 | ")
+    assert rows[1].startswith("| adrqn_zero_state > ddrqn_ln | CartPoleNoVel-v1 | 5 | ")
+    for row in rows:
+        point = float(row.split("|")[4].split()[0])
+        assert 0.0 <= point <= 1.0
     monkeypatch.setattr("sys.argv", ["suite_pairs.py", "--output", folder, "--reps", "50", "--score", "early", pairs[0]])
     module.main()
     early = capsys.readouterr().out.strip().splitlines()
     assert early[0].startswith("| probability of improvement (early scores) |")
     assert early[-1].startswith("| ddrqn_ln > ddrqn_noln | CartPoleNoVel-v1 | 5 | ")
-    assert rows[1].startswith("| adrqn_zero_state > ddrqn_ln | CartPoleNoVel-v1 | 5 | ")
-    for row in rows:
-        point = float(row.split("|")[4].split()[0])
-        assert 0.0 <= point <= 1.0
     tmaze = str(ROOT / "benchmarks" / "results" / "suite-tmaze-2026-12-15")  # entries of one task only
     monkeypatch.setattr(
         "sys.argv", ["suite_pairs.py", "--output", tmaze, "--reps", "50", "adrqn_episodes_explore:adrqn_window32"]
