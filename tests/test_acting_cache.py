@@ -18,6 +18,12 @@ from sb3_adrqn.wrappers import OBS_KEY, PREV_ACTION_KEY, PrevActionWrapper
 N_ACTIONS = 3
 
 
+@pytest.fixture(autouse=True)
+def cache_small_networks(monkeypatch):
+    """These tests' networks are small; the cache, which the class keeps for large input projections, is tested on them."""
+    monkeypatch.setattr(RecurrentQNetwork, "acting_cache_min_weights", 0)
+
+
 def make_policy(action_input: str, image: bool, n_lstm_layers: int = 1, seed: int = 0) -> RecurrentDQNPolicy:
     th.manual_seed(seed)
     if image:
@@ -217,3 +223,28 @@ def test_no_cache_with_gradient_or_previous_reward():
         action, state = model.predict(obs, state=state, deterministic=True)
         obs = env.step(action)[0]
     assert model.q_net.acting_cache.misses == 0
+
+
+def test_cache_only_for_large_input_projections(monkeypatch):
+    # Below acting_cache_min_weights first-layer input weights the plain step is faster and computes the same values.
+    q_net = make_policy("decoupled", image=False).q_net
+    q_net.set_training_mode(False)
+    steps = flickering_steps(q_net.observation_space, 40, n_envs=1)
+    weights = q_net.lstm.weight_ih_l0.numel() + q_net.action_lstm.weight_ih_l0.numel()  # both streams count
+    monkeypatch.setattr(RecurrentQNetwork, "acting_cache_min_weights", weights + 1)
+    plain = unroll(q_net, steps, 1)
+    assert q_net.acting_cache.hits == 0 and q_net.acting_cache.misses == 0
+    monkeypatch.setattr(RecurrentQNetwork, "acting_cache_min_weights", weights)
+    assert_same(unroll(q_net, steps, 1), plain)
+    assert q_net.acting_cache.hits > 10
+
+
+def test_class_threshold_keeps_the_paper_network_cached_and_the_vector_default_plain(monkeypatch):
+    monkeypatch.undo()  # the class's own threshold, not this module's fixture
+    assert RecurrentQNetwork.acting_cache_min_weights == 2**21
+    paper_inputs, vector_inputs = (3136 + 512) * 4 * 512, (4 + 16) * 4 * 64  # the paper's LSTM; the vector default's
+    assert paper_inputs >= RecurrentQNetwork.acting_cache_min_weights > vector_inputs
+    model = ADRQN("MlpLstmPolicy", "FlickerCartPole-v1", seed=0)
+    assert model.q_net.lstm.weight_ih_l0.numel() == vector_inputs
+    model.learn(64)  # acting only (before learning_starts): every step computed in full
+    assert model.q_net.acting_cache.hits == 0 and model.q_net.acting_cache.misses == 0

@@ -6,12 +6,14 @@ import pytest
 import torch as th
 from gymnasium import spaces
 
+from sb3_adrqn import ADRQN
 from sb3_adrqn.adrqn.policies import (
     CnnLstmPolicy,
     MlpLstmPolicy,
     MultiInputLstmPolicy,
     _lstm_step,
     _run_lstm,
+    optimizer_keywords,
     slice_time,
 )
 from sb3_adrqn.common.torch_layers import PaperCNN
@@ -374,8 +376,6 @@ def test_chrono_init_sets_the_gate_biases_of_every_lstm(action_input, layers):
 
 
 def test_chrono_init_is_saved_and_old_files_load_without_it(tmp_path):
-    from sb3_adrqn import ADRQN
-
     env = PrevActionWrapper(gym.make("CartPole-v1"))
     model = ADRQN("MlpLstmPolicy", env, policy_kwargs=dict(chrono_init=np.int64(40)), learning_starts=10_000, seed=0)
     assert type(model.policy.chrono_init) is int
@@ -404,3 +404,36 @@ def test_chrono_init_needs_lstm_biases_and_a_length():
 
     with pytest.raises(ValueError, match="chrono_init must be None or an integer >= 3"):
         chrono_init_(th.nn.LSTM(3, 4), 2)
+
+
+def test_optimizer_steps_foreach_unless_the_user_chose():
+    model = ADRQN("MlpLstmPolicy", "CartPole-v1", seed=0)
+    assert model.policy.optimizer.param_groups[0]["foreach"] is True  # torch leaves it off on the CPU
+    assert model.policy.optimizer_kwargs == {}  # what is saved stays the user's
+    assert optimizer_keywords(th.optim.Adam, {"eps": 1e-5}) == {"eps": 1e-5, "foreach": True}
+    for chosen in ({"foreach": False}, {"fused": True}):
+        assert optimizer_keywords(th.optim.Adam, chosen) == chosen
+    assert optimizer_keywords(th.optim.NAdam, {}) == {}  # its foreach step rounds otherwise: left as torch sets it
+    kept = ADRQN("MlpLstmPolicy", "CartPole-v1", policy_kwargs=dict(optimizer_kwargs=dict(foreach=False)))
+    assert kept.policy.optimizer.param_groups[0]["foreach"] is False
+
+
+@pytest.mark.parametrize("optimizer_class", [th.optim.Adam, th.optim.Adadelta])
+def test_foreach_steps_train_the_same_weights_bit_for_bit(optimizer_class):
+    def weights(foreach):
+        kwargs = dict(optimizer_class=optimizer_class, optimizer_kwargs=dict(foreach=foreach), lstm_hidden_size=16)
+        model = ADRQN(
+            "MlpLstmPolicy",
+            "FlickerCartPole-v1",
+            learning_starts=100,
+            train_freq=32,
+            gradient_steps=8,
+            batch_size=8,
+            policy_kwargs=kwargs,
+            seed=0,
+        )
+        model.learn(500)
+        assert model._n_updates > 50
+        return th.cat([p.detach().flatten() for p in model.q_net.parameters()])
+
+    assert th.equal(weights(True), weights(False))

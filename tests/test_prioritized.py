@@ -8,6 +8,7 @@ from test_buffers import N_ACTIONS, OBS_SPACE, check_windows, fill
 
 from sb3_adrqn import ADRQN
 from sb3_adrqn.adrqn.adrqn import sequence_priorities
+from sb3_adrqn.common import sum_tree
 from sb3_adrqn.common.buffers import PrioritizedSequenceReplayBuffer, RecurrentSequenceReplayBuffer
 from sb3_adrqn.common.sum_tree import SumTree
 from sb3_adrqn.envs import make_flicker_env
@@ -40,6 +41,24 @@ def test_sum_tree_sums_and_proportional_search():
     np.testing.assert_allclose(counts / counts.sum(), values / values.sum(), atol=0.005)
 
 
+def test_sum_tree_few_leaf_updates_are_the_vectorised_ones_bit_for_bit(monkeypatch):
+    # The acting step writes two leaves per env in plain Python; any sequence of such small updates, repeated and
+    # neighbouring leaves included, leaves the same float64 tree as the vectorised update.
+    rng = np.random.default_rng(3)
+    updates = [(rng.integers(0, 37, size=rng.integers(1, 9)), rng.random(8) * 10.0) for _ in range(300)]
+    updates += [(np.array([5, 5, 6]), np.array([1.0, 2.5, 0.0])), (np.array([36, 0]), np.array([0.0, 7.0]))]
+    trees = []
+    for scalar_max in (8, 0):  # 0: every update vectorised
+        monkeypatch.setattr(sum_tree, "_SCALAR_UPDATE_MAX", scalar_max)
+        tree = SumTree(37)
+        for indices, values in updates:
+            tree.update(indices, values[: indices.size])
+        trees.append(tree._tree.copy())
+    np.testing.assert_array_equal(trees[0], trees[1])
+    assert trees[0][1] > 0 and trees[0][1] == trees[0][2] + trees[0][3]  # the root sums its children
+    assert tree[np.array([5, 6])].tolist() == [2.5, 0.0]  # a repeated index: the last value wins
+
+
 def test_sum_tree_errors():
     tree = SumTree(4)
     with pytest.raises(ValueError, match="all zero"):
@@ -50,6 +69,11 @@ def test_sum_tree_errors():
         tree.update(np.array([0]), np.array([np.nan]))
     with pytest.raises(ValueError, match="finite and >= 0"):
         tree.update(np.array([0]), np.array([-1.0]))
+    with pytest.raises(IndexError, match="out of range"):
+        tree.update(np.array([-1, 0]), np.array([1.0, 1.0]))
+    with pytest.raises(ValueError, match="finite and >= 0"):
+        tree.update(np.array([1, 2]), np.array([1.0, np.inf]))
+    assert tree.total == 0.0  # a refused update changes nothing
     with pytest.raises(ValueError, match="capacity"):
         SumTree(0)
     single = SumTree(1)

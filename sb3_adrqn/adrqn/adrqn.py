@@ -871,6 +871,7 @@ class ADRQN(DQN):
         self.policy.set_training_mode(True)
         self._update_learning_rate(self.policy.optimizer)
         sample_kwargs = self._sample_kwargs()
+        trained = list(self.q_net.parameters())  # the parameters with gradients (not the target's or the average's)
         losses, q_means = [], []
         for _ in range(gradient_steps):
             batch = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env, **sample_kwargs)
@@ -886,7 +887,7 @@ class ADRQN(DQN):
 
             self.policy.optimizer.zero_grad()
             loss.backward()
-            th.nn.utils.clip_grad_norm_(self.policy.parameters(), self.max_grad_norm)
+            th.nn.utils.clip_grad_norm_(trained, self.max_grad_norm)
             priorities = self._window_priorities(current_q.detach() - target_q, batch.mask)
             with deferred_sigint():  # an update is applied whole (weights, priorities, count) or not at all
                 self.policy.optimizer.step()

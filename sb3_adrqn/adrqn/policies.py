@@ -23,6 +23,7 @@ from sb3_adrqn.adrqn.acting_cache import (
     InputProjectionCache,
     input_projection,
     layer_weights,
+    lstm_weight,
     step_from_projection,
     upper_layers_step,
 )
@@ -126,6 +127,11 @@ class RecurrentQNetwork(BaseModel):
     #: previous action; DDRQN's action stream), on the CPU without gradient: see :mod:`~sb3_adrqn.adrqn.acting_cache`.
     #: Set to ``False`` (on the class or a network) to compute every step in full.
     use_acting_cache: bool = True
+    #: The cache is used only when the first LSTM layers' input weights number at least this many (2^21; the
+    #: paper's 3648 x 2048 do): below it a lookup costs more than the product it saves (measured on the CPU,
+    #: docs/benchmarks.md, "Fixed per-call costs of the vector defaults"). The plain step computes the same values
+    #: (bit for bit with one env).
+    acting_cache_min_weights: int = 2**21
 
     def __init__(
         self,
@@ -319,10 +325,12 @@ class RecurrentQNetwork(BaseModel):
         """
         Whether this acting step may reuse cached input projections (:mod:`~sb3_adrqn.adrqn.acting_cache`): switched
         on, no gradient wanted, on the CPU (finding the blank rows on a GPU would cost a host sync), no previous reward
-        in the input (it varies continuously), and every LSTM one that :func:`_lstm_step` steps exactly.
+        in the input (it varies continuously), every LSTM one that :func:`_lstm_step` steps exactly, and input
+        projections large enough to be worth caching (:attr:`acting_cache_min_weights`).
         """
         return (
             self.use_acting_cache
+            and sum(lstm_weight(lstm, "weight_ih_l0").numel() for lstm in self._lstms()) >= self.acting_cache_min_weights
             and not th.is_grad_enabled()
             and self.lstm.weight_ih_l0.device.type == "cpu"
             and not self.features_extractor.has_prev_reward
@@ -619,6 +627,30 @@ def _lstm_step(lstm: nn.LSTM, features: th.Tensor, state: TorchRNNStates) -> tup
     return output.unsqueeze(1), new_state
 
 
+#: torch optimizers whose multi-tensor (``foreach``) step gives bit for bit the per-tensor loop's weights (tested), and
+#: is faster on the CPU, where PyTorch leaves it off by default (about 0.1 ms of the vector network's 6 ms update).
+FOREACH_OPTIMIZERS: tuple[type[th.optim.Optimizer], ...] = (
+    th.optim.Adam,
+    th.optim.AdamW,
+    th.optim.RMSprop,
+    th.optim.SGD,
+    th.optim.Adadelta,
+    th.optim.Adagrad,
+    th.optim.Adamax,
+)
+
+
+def optimizer_keywords(optimizer_class: type[th.optim.Optimizer], optimizer_kwargs: dict[str, Any]) -> dict[str, Any]:
+    """
+    The keywords the optimizer is built with: ``optimizer_kwargs``, plus ``foreach=True`` for the optimizers of
+    :data:`FOREACH_OPTIMIZERS` unless the user chose ``foreach`` or ``fused``. The saved ``optimizer_kwargs`` stay
+    the user's.
+    """
+    if optimizer_class in FOREACH_OPTIMIZERS and "foreach" not in optimizer_kwargs and "fused" not in optimizer_kwargs:
+        return {**optimizer_kwargs, "foreach": True}
+    return dict(optimizer_kwargs)
+
+
 class RecurrentDQNPolicy(BasePolicy):
     """
     Policy for ADRQN/DRQN/DDRQN: an online :class:`RecurrentQNetwork` and its target network.
@@ -788,7 +820,7 @@ class RecurrentDQNPolicy(BasePolicy):
             self.register_buffer("average_keep", th.ones((), dtype=th.float64))
         # SB3's BasePolicy types optimizer_class as type[Optimizer], whose __init__ takes no lr (SB3 ignores it too).
         self.optimizer = self.optimizer_class(  # type: ignore[call-arg]
-            self.q_net.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs
+            self.q_net.parameters(), lr=lr_schedule(1), **optimizer_keywords(self.optimizer_class, self.optimizer_kwargs)
         )
 
     def queue_average(self, keep: float) -> None:

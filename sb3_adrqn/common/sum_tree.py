@@ -1,6 +1,11 @@
 """A vectorised sum-tree: batched priority updates and batched proportional sampling in ``O(B log N)`` numpy work."""
 
+import math
+
 import numpy as np
+
+#: Up to this many leaves, :meth:`SumTree.update` walks each path in plain Python (faster than NumPy's per-call cost).
+_SCALAR_UPDATE_MAX = 8
 
 
 class SumTree:
@@ -42,6 +47,9 @@ class SumTree:
         values = np.broadcast_to(np.asarray(values, dtype=np.float64), indices.shape)
         if indices.size == 0:
             return
+        if indices.size <= _SCALAR_UPDATE_MAX:
+            self._update_few(indices.tolist(), values.tolist())
+            return
         if indices.min() < 0 or indices.max() >= self.capacity:
             raise IndexError(f"SumTree leaf index out of range [0, {self.capacity}): {indices}")
         if not np.all(np.isfinite(values)) or values.min() < 0:
@@ -52,6 +60,26 @@ class SumTree:
         for _ in range(self._depth):  # one vectorised pass per level, leaves to root
             nodes = nodes >> 1  # a parent listed twice is written twice with the same sum: harmless
             tree[nodes] = tree[2 * nodes] + tree[2 * nodes + 1]
+
+    def _update_few(self, indices: list[int], values: list[float]) -> None:
+        """
+        :meth:`update` for a few leaves (the acting step writes two per env) in plain Python: the same checks, and
+        each sum the same float64 addition of the same two children, so the tree is bit for bit the vectorised
+        update's, without its dozens of NumPy calls per level.
+        """
+        for index, value in zip(indices, values, strict=True):
+            if not 0 <= index < self.capacity:
+                raise IndexError(f"SumTree leaf index out of range [0, {self.capacity}): {np.asarray(indices)}")
+            if not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"SumTree values must be finite and >= 0, got {np.asarray(values)}")
+        tree = self._tree
+        for index, value in zip(indices, values, strict=True):
+            tree[self._leaves + index] = value
+        for index in indices:  # after every leaf is set, so that a path shared by two leaves ends with both
+            node = self._leaves + index
+            for _ in range(self._depth):
+                node >>= 1
+                tree[node] = tree[2 * node] + tree[2 * node + 1]
 
     def find(self, mass: np.ndarray) -> np.ndarray:
         """
