@@ -3,11 +3,14 @@ Plain envs, as an SB3 user has them: ADRQN and DDRQN on an env without the previ
 ``evaluate_policy`` on observations without it, where the state carries the previous action instead.
 """
 
+import warnings
+
 import gymnasium as gym
 import numpy as np
 import pytest
 from envs import TinyImageEnv
 from gymnasium import spaces
+from stable_baselines3.common.callbacks import CallbackList, EvalCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNormalize
@@ -290,11 +293,44 @@ def test_set_env_with_a_plain_env_adds_the_previous_action():
 
 
 def test_eval_callback_on_a_plain_eval_env(tmp_path):
-    from stable_baselines3.common.callbacks import EvalCallback
-
-    model = ADRQN("MlpLstmPolicy", make_vec_env("FlickerCartPole-v1", n_envs=2, seed=0), policy_kwargs=SMALL, **FAST)
+    # The model added VecPrevAction to its env; the eval env gets it too, with the same no-op action, so that SB3's
+    # EvalCallback finds envs of one type (it warned "not of the same type" before) and evaluates as training acts.
+    model = ADRQN(
+        "MlpLstmPolicy", make_vec_env("FlickerCartPole-v1", n_envs=2, seed=0), policy_kwargs=dict(SMALL, noop_action=1), **FAST
+    )
     evaluation = EvalCallback(gym.make("FlickerCartPole-v1"), eval_freq=50, n_eval_episodes=2, log_path=str(tmp_path))
-    with pytest.warns(UserWarning, match="not of the same type"):  # SB3's note on VecPrevAction against DummyVecEnv
+    with warnings.catch_warnings():
+        warnings.filterwarnings("error", message="Training and eval env are not of the same type")
         model.learn(300, callback=evaluation)
+    assert isinstance(evaluation.eval_env, VecPrevAction) and evaluation.eval_env.noop_action == 1
     scores = np.load(tmp_path / "evaluations.npz")["results"]
     assert scores.shape == (3, 2) and (scores > 0).all()
+
+
+def test_eval_callbacks_in_lists_and_events_get_the_previous_action_once():
+    model = ADRQN("MlpLstmPolicy", make_vec_env("FlickerCartPole-v1", n_envs=1, seed=0), policy_kwargs=SMALL, **FAST)
+    inner = EvalCallback(make_vec_env("FlickerCartPole-v1", n_envs=1), eval_freq=100, n_eval_episodes=1)
+    outer = EvalCallback(make_vec_env("FlickerCartPole-v1", n_envs=1), eval_freq=100, callback_after_eval=inner)
+    ready = VecPrevAction(make_vec_env("FlickerCartPole-v1", n_envs=1))  # already has it: left as it is
+    kept = EvalCallback(ready, eval_freq=100, n_eval_episodes=1)
+    with warnings.catch_warnings():
+        warnings.filterwarnings("error", message="Training and eval env are not of the same type")
+        model.learn(200, callback=[CallbackList([outer]), kept])
+    assert isinstance(inner.eval_env, VecPrevAction) and isinstance(outer.eval_env, VecPrevAction)
+    assert kept.eval_env is ready
+    model.learn(200, callback=outer, reset_num_timesteps=False)  # a second learn() does not wrap it twice
+    assert not isinstance(outer.eval_env.venv, VecPrevAction)
+
+
+def test_eval_envs_are_left_alone_where_the_model_added_no_wrapper():
+    # DRQN feeds no previous action; an ADRQN given an env that has it already added nothing.
+    drqn = DRQN("MlpLstmPolicy", make_vec_env("FlickerCartPole-v1", n_envs=1, seed=0), policy_kwargs=SMALL, **FAST)
+    plain = make_vec_env("FlickerCartPole-v1", n_envs=1)
+    evaluation = EvalCallback(plain, eval_freq=100, n_eval_episodes=1)
+    drqn.learn(150, callback=evaluation)
+    assert evaluation.eval_env is plain
+    wrapped = make_vec_env("FlickerCartPole-v1", n_envs=1, seed=0, wrapper_class=PrevActionWrapper)
+    adrqn = ADRQN("MlpLstmPolicy", wrapped, policy_kwargs=SMALL, **FAST)
+    evaluation = EvalCallback(make_vec_env("FlickerCartPole-v1", n_envs=1), eval_freq=100, n_eval_episodes=1)
+    adrqn.learn(150, callback=evaluation)
+    assert not isinstance(evaluation.eval_env, VecPrevAction)

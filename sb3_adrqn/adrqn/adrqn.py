@@ -7,7 +7,7 @@ import os
 import pickle
 import warnings
 import zipfile
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
 from functools import partial
 from pathlib import Path
 from typing import Any, ClassVar, Literal, TypeVar, cast
@@ -17,7 +17,7 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.base_class import maybe_make_env
 from stable_baselines3.common.buffers import ReplayBuffer
-from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList, EvalCallback, EventCallback
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.save_util import json_to_data, open_path
@@ -615,9 +615,28 @@ class ADRQN(DQN):
         resume.store_step_early(self)
 
     def _init_callback(self, callback: MaybeCallback, progress_bar: bool = False) -> BaseCallback:
+        self._add_previous_action_to_eval_envs(callback)
         wrapper = resume.TrackStepLocals(super()._init_callback(callback, progress_bar))
         wrapper.init_callback(self)
         return wrapper
+
+    def _add_previous_action_to_eval_envs(self, callback: MaybeCallback) -> None:
+        """
+        Give the eval env of each ``EvalCallback`` in ``callback`` (nested ones included) the previous action, as the
+        constructor gave it to this model's env (:class:`VecPrevAction` with the same no-op action), when the model
+        added it there and the eval env lacks it. Evaluation then sees the training env's observations and layers, and
+        SB3's check that both envs are of one type no longer warns about the wrapper ADRQN added itself. An eval env
+        that cannot take the wrapper (a ``VecNormalize`` inside) is left as it is: ``predict`` carries the previous
+        action in the state then.
+        """
+        if not isinstance(self.env, VecPrevAction):
+            return
+        for found in _callbacks(callback):
+            if isinstance(found, EvalCallback) and not has_previous_action(found.eval_env.observation_space):
+                try:
+                    found.eval_env = VecPrevAction(found.eval_env, noop_action=self.env.noop_action)
+                except ValueError:
+                    continue
 
     def collect_rollouts(
         self,
@@ -1050,6 +1069,21 @@ def _with_saved_previous_action(env: GymEnv, path: Any, custom_objects: dict[str
     if not isinstance(space, spaces.Dict) or PREV_ACTION_KEY not in space.spaces or PREV_REWARD_KEY in space.spaces:
         return env
     return _add_previous_action(env, (saved.get("policy_kwargs") or {}).get("noop_action"))
+
+
+def _callbacks(callback: MaybeCallback) -> Iterator[BaseCallback]:
+    """Every callback object in ``callback`` (SB3's ``MaybeCallback``): lists' and events' children too."""
+    if isinstance(callback, list):
+        for item in callback:
+            yield from _callbacks(item)
+        return
+    if not isinstance(callback, BaseCallback):  # None, or a function SB3 converts
+        return
+    yield callback
+    if isinstance(callback, CallbackList):
+        yield from _callbacks(callback.callbacks)
+    if isinstance(callback, EventCallback) and callback.callback is not None:
+        yield from _callbacks(callback.callback)
 
 
 def _add_previous_action(env: GymEnv, noop_action: int | None = None) -> GymEnv:
