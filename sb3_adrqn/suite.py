@@ -683,6 +683,13 @@ SINCE_PRIORITIZED: tuple[Algo, ...] = (
         gradient_steps=16,
         target_update_interval=32,
     ),
+    ADRQN_DEFAULTS.variant(
+        "adrqn_n5",
+        "sb3_adrqn `ADRQN`, library defaults but 5-step returns (`n_steps=5`, R2D2's): each target copy carries the "
+        "values 5 steps back instead of 3, as more copies would (`adrqn_phase64`) but at the defaults' copy rate; "
+        "previous action through `PrevActionWrapper`",
+        n_steps=5,
+    ),
 )
 ALGOS: dict[str, Algo] = {
     algo.name: _uniform(_one_step(algo))

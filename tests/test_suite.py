@@ -438,7 +438,8 @@ def test_entries_measured_before_three_step_returns_keep_one_step_targets():
         if algo.model_class is None:
             assert "n_steps" not in algo.kwargs
         elif name in suite.CURRENT_DEFAULTS or name in {a.name for a in suite.SINCE_THREE_STEP + suite.SINCE_PRIORITIZED}:
-            assert "n_steps" not in algo.kwargs  # today's class default
+            # today's class default, unless the entry is about the returns' length (adrqn_n5: n_steps=5, by name)
+            assert "n_steps" not in algo.kwargs or name == f"adrqn_n{algo.kwargs['n_steps']}", name
         else:
             assert algo.kwargs["n_steps"] in (1, 3), name
     assert suite.ALGOS["adrqn_zero_state"].kwargs == {"stored_state": False, "n_steps": 1, "prioritized": False}
@@ -451,6 +452,7 @@ def test_entries_measured_before_three_step_returns_keep_one_step_targets():
     # The settings a run records (and a rerun compares) name both, so the runs made before are redone, not reused.
     assert suite.algo_settings("adrqn")["defaults"]["n_steps"] == 3
     assert suite.algo_settings("adrqn_n1")["kwargs"] == {"n_steps": 1, "prioritized": False}
+    assert suite.algo_settings("adrqn_n5")["kwargs"] == {"n_steps": 5}  # on today's (prioritised) defaults
 
 
 def test_every_algorithm_has_a_colour_of_its_own():
