@@ -684,6 +684,17 @@ SINCE_PRIORITIZED: tuple[Algo, ...] = (
         target_update_interval=32,
     ),
     ADRQN_DEFAULTS.variant(
+        "adrqn_phase64_b128",
+        "sb3_adrqn `ADRQN`, library defaults but phases of 64 env steps with batches of 128 windows "
+        "(`train_freq=64, gradient_steps=32, target_update_interval=64, batch_size=128`): `adrqn_phase64`'s copy rate "
+        "with twice the windows fitted per copy, for flickering CartPole's steadiness; previous action through "
+        "`PrevActionWrapper`",
+        train_freq=64,
+        gradient_steps=32,
+        target_update_interval=64,
+        batch_size=128,
+    ),
+    ADRQN_DEFAULTS.variant(
         "adrqn_n5",
         "sb3_adrqn `ADRQN`, library defaults but 5-step returns (`n_steps=5`, R2D2's): each target copy carries the "
         "values 5 steps back instead of 3, as more copies would (`adrqn_phase64`) but at the defaults' copy rate; "
@@ -1791,6 +1802,7 @@ PALETTE_GROUPS: tuple[tuple[str, int, LineStyle], ...] = (
     ("tab20c", 15, "-."),  # its three darker shades: the palest of blue, purple and grey come within 0.07
     ("tab20, light", 9, ":"),  # not its light cyan, within 0.075 of its light blue
     ("Dark2", 8, (0, (3, 1, 1, 1, 1, 1))),  # dash-dot-dot
+    ("Set1", 9, (0, (5, 1))),  # densely dashed
 )
 
 
@@ -1808,8 +1820,8 @@ def algo_color(algo: str) -> tuple[float, float, float, float]:
     """
     The colour of ``algo`` in every figure: its place in :data:`ALGOS` picks one of matplotlib's ten strong ``tab20``
     colours, then of ``tab20b`` and of ``tab20c``'s three darker shades, then of nine of ``tab20``'s ten light shades
-    (not its light cyan), then of ``Dark2`` (:data:`PALETTE_GROUPS`), so that up to 62 algorithms never share a
-    colour (``tab10`` has ten: the later algorithms used to share its last one).
+    (not its light cyan), then of ``Dark2`` and of ``Set1`` (:data:`PALETTE_GROUPS`), so that up to 71 algorithms
+    never share a colour (``tab10`` has ten: the later algorithms used to share its last one).
     Colours of different groups can come close (``tab20c``'s first blue is nearly ``tab20``'s); :func:`algo_linestyle`
     tells them apart.
     """
@@ -1820,6 +1832,8 @@ def algo_color(algo: str) -> tuple[float, float, float, float]:
         colour = plt.cm.tab20(2 * place + (group == 3))
     elif group == 4:
         colour = plt.cm.Dark2(place)
+    elif group == 5:
+        colour = plt.cm.Set1(place)
     else:  # five hues of four shades each: neighbours in ALGOS step through the hues first
         colour = (plt.cm.tab20b if group == 1 else plt.cm.tab20c)(4 * (place % 5) + place // 5)
     red, green, blue, alpha = colour
@@ -1829,7 +1843,8 @@ def algo_color(algo: str) -> tuple[float, float, float, float]:
 def algo_linestyle(algo: str) -> LineStyle:
     """
     The line style of ``algo``'s learning curves, one per colour group of :func:`algo_color` (:data:`PALETTE_GROUPS`):
-    solid, dashed, dash-dot, dotted, dash-dot-dot, so that two curves whose colours come close still look apart.
+    solid, dashed, dash-dot, dotted, dash-dot-dot, densely dashed, so that two curves whose colours come close still
+    look apart.
     """
     return PALETTE_GROUPS[_palette_slot(algo)[0]][2]
 
