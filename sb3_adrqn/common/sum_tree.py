@@ -47,13 +47,21 @@ class SumTree:
         values = np.broadcast_to(np.asarray(values, dtype=np.float64), indices.shape)
         if indices.size == 0:
             return
-        if indices.size <= _SCALAR_UPDATE_MAX:
-            self._update_few(indices.tolist(), values.tolist())
-            return
-        if indices.min() < 0 or indices.max() >= self.capacity:
+        few = indices.size <= _SCALAR_UPDATE_MAX  # checked and written in plain Python (faster for a few)
+        if few:
+            leaves, sums = indices.tolist(), values.tolist()
+            in_range = all(0 <= index < self.capacity for index in leaves)
+            valid = all(math.isfinite(value) and value >= 0 for value in sums)
+        else:
+            in_range = indices.min() >= 0 and indices.max() < self.capacity
+            valid = bool(np.all(np.isfinite(values))) and values.min() >= 0
+        if not in_range:
             raise IndexError(f"SumTree leaf index out of range [0, {self.capacity}): {indices}")
-        if not np.all(np.isfinite(values)) or values.min() < 0:
+        if not valid:
             raise ValueError(f"SumTree values must be finite and >= 0, got {values}")
+        if few:
+            self._update_few(leaves, sums)
+            return
         nodes = self._leaves + indices
         self._tree[nodes] = values
         tree = self._tree
@@ -63,15 +71,10 @@ class SumTree:
 
     def _update_few(self, indices: list[int], values: list[float]) -> None:
         """
-        :meth:`update` for a few leaves (the acting step writes two per env) in plain Python: the same checks, and
-        each sum the same float64 addition of the same two children, so the tree is bit for bit the vectorised
+        :meth:`update`'s writes for a few leaves, already checked (the acting step writes two per env), in plain
+        Python: each sum the same float64 addition of the same two children, so the tree is bit for bit the vectorised
         update's, without its dozens of NumPy calls per level.
         """
-        for index, value in zip(indices, values, strict=True):
-            if not 0 <= index < self.capacity:
-                raise IndexError(f"SumTree leaf index out of range [0, {self.capacity}): {np.asarray(indices)}")
-            if not (math.isfinite(value) and value >= 0):
-                raise ValueError(f"SumTree values must be finite and >= 0, got {np.asarray(values)}")
         tree = self._tree
         for index, value in zip(indices, values, strict=True):
             tree[self._leaves + index] = value
