@@ -346,7 +346,8 @@ class Algo:
     :param prev_action: Feed the previous action (``PrevActionWrapper``, as ADRQN and DDRQN need).
     :param frame_stack: ``VecFrameStack(n_stack)`` on the training and eval envs.
     :param tasks: The tasks it runs on (``None``: all).
-    :param kwargs: Keyword arguments beyond the library defaults (an ablation of one setting).
+    :param kwargs: Keyword arguments beyond the library defaults (an ablation of one setting); a ``learning_rate``
+        string is an RL Zoo schedule (``"lin_1e-3"``: :func:`zoo_schedule`).
     :param model_class: The sb3_adrqn class it trains (``"ADRQN"``, ``"DRQN"``, ``"DDRQN"``); ``None`` for the
         other libraries' algorithms.
     """
@@ -695,6 +696,28 @@ SINCE_PRIORITIZED: tuple[Algo, ...] = (
         batch_size=128,
     ),
     ADRQN_DEFAULTS.variant(
+        "adrqn_phase64_b128_lin",
+        "sb3_adrqn `ADRQN`, `adrqn_phase64_b128` (`train_freq=64, gradient_steps=32, target_update_interval=64, "
+        'batch_size=128`) with a learning rate decaying linearly from 1e-3 to 0 over the run (`learning_rate="lin_1e-3"`, '
+        "the RL Zoo's schedule string: SB3's `LinearSchedule(1e-3, 0.0, 1.0)`), so that the fast start settles late; "
+        "previous action through `PrevActionWrapper`",
+        train_freq=64,
+        gradient_steps=32,
+        target_update_interval=64,
+        batch_size=128,
+        learning_rate="lin_1e-3",
+    ),
+    ADRQN_DEFAULTS.variant(
+        "adrqn_phase64_lin",
+        "sb3_adrqn `ADRQN`, `adrqn_phase64` (`train_freq=64, gradient_steps=32, target_update_interval=64`) with a "
+        'learning rate decaying linearly from 1e-3 to 0 over the run (`learning_rate="lin_1e-3"`, as '
+        "`adrqn_phase64_b128_lin`), at the defaults' cost per update; previous action through `PrevActionWrapper`",
+        train_freq=64,
+        gradient_steps=32,
+        target_update_interval=64,
+        learning_rate="lin_1e-3",
+    ),
+    ADRQN_DEFAULTS.variant(
         "adrqn_n5",
         "sb3_adrqn `ADRQN`, library defaults but 5-step returns (`n_steps=5`, R2D2's): each target copy carries the "
         "values 5 steps back instead of 3, as more copies would (`adrqn_phase64`) but at the defaults' copy rate; "
@@ -990,6 +1013,8 @@ def build(algo: str, task: str, seed: int, device: str = "cpu") -> tuple[Any, An
     model: BaseAlgorithm
     cls = algo_class(algo)
     if spec.model_class is not None:
+        if isinstance(kwargs.get("learning_rate"), str):  # an RL Zoo schedule string, "lin_<x>"
+            kwargs["learning_rate"] = zoo_schedule(kwargs["learning_rate"])
         model = cls("MlpLstmPolicy", env, seed=seed, device=device, **kwargs)
     elif algo in ("rppo", "rppo_zoo"):
         policy = kwargs.pop("policy", "MlpLstmPolicy")

@@ -385,6 +385,18 @@ def test_every_algorithm_builds_with_library_defaults():
     assert model.buffer_size == ADRQN.__init__.__defaults__[1]  # nothing passed but the env and the seed
 
 
+def test_learning_rate_strings_are_zoo_schedules():
+    # An entry's "lin_<x>" learning rate stays a string in its config and becomes the Zoo's linear schedule in the model.
+    assert suite.ALGOS["adrqn_phase64_lin"].kwargs["learning_rate"] == "lin_1e-3"
+    model, _, settings = suite.build("adrqn_phase64_lin", "CartPoleNoVel-v1", seed=0)
+    assert model.lr_schedule(1.0) == pytest.approx(1e-3) and model.lr_schedule(0.25) == pytest.approx(2.5e-4)
+    assert "LinearSchedule" in settings["hyperparameters"]["learning_rate"]
+    model.learn(1_024)  # its one update phase (learning starts at 1k) runs at the end: the rate has decayed to 0
+    assert model.policy.optimizer.param_groups[0]["lr"] == pytest.approx(0.0, abs=1e-12)
+    with pytest.raises(ValueError, match="Unknown schedule"):
+        suite.zoo_schedule("exp_1e-3")
+
+
 def test_rppo_zoo_reads_the_zoo_entry():
     pytest.importorskip("rl_zoo3")
     from stable_baselines3.common.vec_env import VecNormalize
