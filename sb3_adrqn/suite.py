@@ -708,14 +708,25 @@ SINCE_PRIORITIZED: tuple[Algo, ...] = (
         learning_rate="lin_1e-3",
     ),
     ADRQN_DEFAULTS.variant(
-        "adrqn_phase64_lin",
-        "sb3_adrqn `ADRQN`, `adrqn_phase64` (`train_freq=64, gradient_steps=32, target_update_interval=64`) with a "
-        'learning rate decaying linearly from 1e-3 to 0 over the run (`learning_rate="lin_1e-3"`, as '
-        "`adrqn_phase64_b128_lin`), at the defaults' cost per update; previous action through `PrevActionWrapper`",
+        "adrqn_phase64_munchausen",
+        "sb3_adrqn `ADRQN`, `adrqn_phase64` (`train_freq=64, gradient_steps=32, target_update_interval=64`) with "
+        "Munchausen targets (`munchausen=True`), whose soft, entropy-regularised targets held CartPoleNoVel at 500 on "
+        "every seed on the uniform-window defaults (`adrqn_munchausen`); previous action through `PrevActionWrapper`",
         train_freq=64,
         gradient_steps=32,
         target_update_interval=64,
-        learning_rate="lin_1e-3",
+        munchausen=True,
+    ),
+    ADRQN_DEFAULTS.variant(
+        "adrqn_phase64_b128_munchausen",
+        "sb3_adrqn `ADRQN`, `adrqn_phase64_b128` (`train_freq=64, gradient_steps=32, target_update_interval=64, "
+        "batch_size=128`) with Munchausen targets (`munchausen=True`), for the fast start of the one and the steadiness "
+        "of the other; previous action through `PrevActionWrapper`",
+        train_freq=64,
+        gradient_steps=32,
+        target_update_interval=64,
+        batch_size=128,
+        munchausen=True,
     ),
     ADRQN_DEFAULTS.variant(
         "adrqn_n5",

@@ -387,8 +387,8 @@ def test_every_algorithm_builds_with_library_defaults():
 
 def test_learning_rate_strings_are_zoo_schedules():
     # An entry's "lin_<x>" learning rate stays a string in its config and becomes the Zoo's linear schedule in the model.
-    assert suite.ALGOS["adrqn_phase64_lin"].kwargs["learning_rate"] == "lin_1e-3"
-    model, _, settings = suite.build("adrqn_phase64_lin", "CartPoleNoVel-v1", seed=0)
+    assert suite.ALGOS["adrqn_phase64_b128_lin"].kwargs["learning_rate"] == "lin_1e-3"
+    model, _, settings = suite.build("adrqn_phase64_b128_lin", "CartPoleNoVel-v1", seed=0)
     assert model.lr_schedule(1.0) == pytest.approx(1e-3) and model.lr_schedule(0.25) == pytest.approx(2.5e-4)
     assert "LinearSchedule" in settings["hyperparameters"]["learning_rate"]
     model.learn(1_024)  # its one update phase (learning starts at 1k) runs at the end: the rate has decayed to 0
