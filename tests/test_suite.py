@@ -503,6 +503,34 @@ def test_effective_hyperparameters_include_the_defaults():
     assert (policy["lstm_hidden_size"], policy["action_embedding_dim"]) == (64, 16)  # resolved from None
 
 
+def test_suite_seeds_script_on_the_committed_records(capsys, monkeypatch):
+    # benchmarks/suite_seeds.py: the seed-by-seed rows of docs/results.md, read from the records, and clear errors.
+    module = load_benchmark("suite_seeds")
+    folder = ROOT / "benchmarks" / "results" / "suite-n3-2026-12-20"
+    argv = ["suite_seeds.py", "--output", str(folder), "--tasks", "CartPoleNoVel-v1", "TMaze-v0", "--algos", "adrqn"]
+    monkeypatch.setattr("sys.argv", [*argv, "--seeds", "0", "1", "2", "3", "4"])
+    module.main()
+    header, _, novel, tmaze = capsys.readouterr().out.strip().splitlines()
+    assert header.startswith("| seeds | final | first eval at max | by 30k | stable | mean greedy score at 10k / 20k")
+    runs = sorted(
+        (json.loads(p.read_text()) for p in (folder / "CartPoleNoVel-v1" / "adrqn").glob("seed[0-4]/result.json")),
+        key=lambda r: r["seed"],
+    )
+    cells = [c.strip() for c in novel.split("|")[1:-1]]
+    finals = np.array([r["final_score"] for r in runs])
+    assert cells[0] == "`CartPoleNoVel-v1`, `adrqn`" and cells[1].startswith(f"{finals.mean():.1f} ± {finals.std():.1f}")
+    firsts = [next((p["timesteps"] for p in r["curve"] if p["score"] >= 500), None) for r in runs]
+    assert cells[2] == ", ".join("never" if f is None else f"{f // 1000}k" for f in firsts)
+    assert cells[3] == f"{sum(f is not None and f <= 30_000 for f in firsts)}/5"
+    shares = [np.mean([x >= 500 for x in r["final"]["returns"]]) for r in runs]
+    assert cells[6] == ", ".join(f"{s:.2f}" for s in shares)
+    assert tmaze.split("|")[7].strip() == "—"  # a success task: its final score is that share already
+    for bad in (["--algos", "nope"], ["--tasks", "Pong"], ["--algos", "adrqn_phase64_b128", "--tasks", "TMaze-v0"]):
+        monkeypatch.setattr("sys.argv", ["suite_seeds.py", "--output", str(folder), "--tasks", "CartPoleNoVel-v1", *bad])
+        with pytest.raises(SystemExit):
+            module.main()
+
+
 def test_suite_pairs_script_on_the_committed_records(capsys, monkeypatch):
     # benchmarks/suite_pairs.py: P(X > Y) for any pair on any tasks of a records folder, and a clear error otherwise.
     module = load_benchmark("suite_pairs")
