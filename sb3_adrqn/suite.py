@@ -708,6 +708,13 @@ SINCE_PRIORITIZED: tuple[Algo, ...] = (
         learning_rate="lin_1e-3",
     ),
     ADRQN_DEFAULTS.variant(
+        "adrqn_munchausen_per",
+        "sb3_adrqn `ADRQN`, library defaults (prioritised windows, phases of 256) plus Munchausen targets "
+        "(`munchausen=True`): `adrqn_munchausen`, which ran on the uniform windows of the defaults before, on today's; "
+        "previous action through `PrevActionWrapper`",
+        munchausen=True,
+    ),
+    ADRQN_DEFAULTS.variant(
         "adrqn_phase64_munchausen",
         "sb3_adrqn `ADRQN`, `adrqn_phase64` (`train_freq=64, gradient_steps=32, target_update_interval=64`) with "
         "Munchausen targets (`munchausen=True`), whose soft, entropy-regularised targets held CartPoleNoVel at 500 on "
