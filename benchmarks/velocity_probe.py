@@ -12,7 +12,9 @@ inferred the velocities, and whether that estimate degrades late in 500-step epi
 windows see least). A probe on the last two observations and the push between them ``(x_t, θ_t, x_{t−1}, θ_{t−1}, a_{t−1})`` is the
 reference: CartPole's Euler steps (``x_t = x_{t−1} + τ ẋ_{t−1}``, ``ẋ_t = ẋ_{t−1} + τ ẍ_{t−1}``) make the velocities
 all but a linear function of them, so it shows what a perfect two-step memory would read. Each episode's end is recorded too: the pole
-fallen, the cart off the track, or the 500-step limit.
+fallen, the cart off the track, or the 500-step limit. And the greedy action gap, ``|Q(left) − Q(right)|`` of the
+network that acts (in return units), by the cart's distance from the centre: how strongly the values prefer one push
+where the cart nears the track's edge.
 
     python benchmarks/velocity_probe.py --output runs/probe --seeds 0 1 2 3 4 --steps 10000 20000 30000 50000
 
@@ -32,6 +34,34 @@ from sb3_adrqn import suite
 
 ENV_ID = "CartPoleNoVel-v1"
 STRETCHES = ((1, 50), (51, 200), (201, 500))
+#: Bins of the cart's distance from the track's centre, ``|x|`` (the track ends at 2.4), for the greedy action gap.
+POSITION_BINS = ((0.0, 0.8), (0.8, 1.6), (1.6, 2.4))
+
+
+def greedy_q_values(model: Any, batch: Any, state: Any, start: np.ndarray) -> np.ndarray:
+    """
+    The Q-values ``[n_actions]`` (in return units: unrescaled) with which ``predict(batch, state, start,
+    deterministic=True)`` picks its action: the greedy network's (the weight average when the policy keeps one).
+    """
+    import torch as th
+
+    from sb3_adrqn.adrqn.adrqn import inverse_value_rescale
+
+    policy = model.policy
+    obs, _ = policy.obs_to_tensor(batch)
+    with th.no_grad():
+        if state is None:
+            states = policy.q_net.initial_state(1)
+        else:
+            states = tuple(th.as_tensor(np.asarray(s), dtype=th.float32) for s in state[:2])
+        policy.sync_average()
+        net = policy.q_net_average if policy.q_net_average is not None else policy.q_net
+        q, _ = net(obs, states, th.as_tensor(start, dtype=th.float32))
+        if model.value_rescaling:
+            q = inverse_value_rescale(q)
+    return q[0].numpy().astype(np.float64)
+
+
 ENDS = ("angle", "position", "limit")
 
 
@@ -40,15 +70,15 @@ def play(model: Any, episodes: int, seed: int) -> dict[str, Any]:
     ``episodes`` greedy episodes of ``model`` on ``CartPoleNoVel-v1`` (with ``PrevActionWrapper`` when the model takes
     the previous action), seeded ``seed + i``: per step the LSTM state ``[h ‖ c]`` after the observation, the two
     latest observations and the push between them ``[x_t, θ_t, x_t − x_{t−1}, θ_t − θ_{t−1}, ±1]`` (differences and push 0 at
-    the first step), the true state and the step's index in the episode (from 1);
-    per episode its length and how it ended.
+    the first step), the true state, the greedy Q-values the action was picked by (:func:`greedy_q_values`) and the
+    step's index in the episode (from 1); per episode its length and how it ended.
     """
     import gymnasium as gym
 
     from sb3_adrqn.wrappers import PrevActionWrapper
 
     uses_action = model.policy.action_input != "none"
-    memory, last_two, true, index, episode, lengths, ends = [], [], [], [], [], [], []
+    memory, last_two, true, index, episode, lengths, ends, q_values = [], [], [], [], [], [], [], []
     for i in range(episodes):
         env: gym.Env = gym.make(ENV_ID)
         if uses_action:
@@ -59,6 +89,7 @@ def play(model: Any, episodes: int, seed: int) -> dict[str, Any]:
         while True:
             seen = np.asarray(obs["obs"] if isinstance(obs, dict) else obs, dtype=np.float64)[[0, 2]]  # x, θ
             batch = {key: value[None] for key, value in obs.items()} if isinstance(obs, dict) else obs[None]
+            q_values.append(greedy_q_values(model, batch, state, start))
             action, state = model.predict(batch, state=state, episode_start=start, deterministic=True)
             start[:] = False
             t += 1
@@ -83,6 +114,7 @@ def play(model: Any, episodes: int, seed: int) -> dict[str, Any]:
         "true": np.asarray(true),
         "index": np.asarray(index),
         "episode": np.asarray(episode),
+        "q_values": np.asarray(q_values),
         "lengths": lengths,
         "ends": ends,
     }
@@ -125,6 +157,13 @@ def summarise(played: dict[str, Any]) -> dict[str, Any]:
             name: [n for n, e in zip(played["lengths"], played["ends"], strict=True) if e == name] for name in ENDS[:2]
         },
     }
+    gap = np.abs(played["q_values"][:, 0] - played["q_values"][:, 1])
+    distance = np.abs(played["true"][:, 0])
+    out["action_gap_by_position"] = [
+        float(np.median(gap[(distance >= low) & (distance < high)])) if np.any((distance >= low) & (distance < high)) else None
+        for low, high in POSITION_BINS
+    ]
+    out["greedy_q_median"] = float(np.median(played["q_values"].max(axis=1)))
     if train.all() or not train.any():
         return out
     for name, column in (("cart_velocity", 1), ("pole_velocity", 3)):
@@ -165,8 +204,9 @@ def table(records: list[dict[str, Any]], steps: list[int]) -> str:
     """One row per checkpoint step: returns, how the episodes ended, the probes' R² per stretch (means over seeds)."""
     lines = [
         "| step | mean return | episodes at 500 | ended: pole / cart / limit | R² of ẋ from memory, steps 1–50 / 51–200 / "
-        "201–500 | R² of θ̇ from memory, same | R² of ẋ from the last two observations and the push, same |",
-        "|---|---|---|---|---|---|---|",
+        "201–500 | R² of θ̇ from memory, same | R² of ẋ from the last two observations and the push, same "
+        "| median greedy action gap, \\|x\\| < 0.8 / 0.8–1.6 / ≥ 1.6 |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for step in steps:
         probes = [r["probes"][str(step)] for r in records if str(step) in r["probes"]]
@@ -176,6 +216,8 @@ def table(records: list[dict[str, Any]], steps: list[int]) -> str:
         cells = []
         for key in ("cart_velocity_memory_r2", "pole_velocity_memory_r2", "cart_velocity_last_two_r2"):
             cells.append(" / ".join(fmt([p[key][k] for p in probes if key in p]) for k in range(len(STRETCHES))))
+        gaps = [p.get("action_gap_by_position", [None] * len(POSITION_BINS)) for p in probes]
+        cells.append(" / ".join(fmt([g[k] for g in gaps]) for k in range(len(POSITION_BINS))))
         lines.append(
             f"| {step / 1000:g}k | {fmt([p['mean_return'] for p in probes], 1)} | {fmt([p['at_limit'] for p in probes])} "
             f"| {ends} | " + " | ".join(cells) + " |"

@@ -48,7 +48,13 @@ def test_play_records_each_step_against_the_true_state(script):
     later = played["index"] > 1
     np.testing.assert_allclose(played["last_two"][later, 2], 0.02 * played["true"][np.flatnonzero(later) - 1, 1], atol=1e-6)
     assert np.all(np.abs(played["last_two"][later, 4]) == 1)
+    # The Q-values recorded are those predict picked by: each push taken is their argmax.
+    assert played["q_values"].shape == (steps, 2)
+    pushes = played["last_two"][later, 4]  # the push before each later step, from the step before
+    np.testing.assert_array_equal(pushes, 2.0 * played["q_values"][np.flatnonzero(later) - 1].argmax(axis=1) - 1.0)
     summary = script.summarise(played)
+    assert len(summary["action_gap_by_position"]) == len(script.POSITION_BINS)
+    assert summary["action_gap_by_position"][0] > 0  # an untrained model's carts stay near the centre
     json.dumps(summary)  # the seed's record holds it
     assert sum(summary["ends"].values()) == 8 and summary["at_limit"] == 0.0
     assert len(summary["cart_velocity_memory_r2"]) == len(script.STRETCHES)
