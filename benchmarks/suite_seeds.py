@@ -37,8 +37,7 @@ def episodes_at_max(run: dict[str, Any]) -> float | None:
 
 def row(task: str, algo: str, runs: list[dict[str, Any]], randoms: dict[str, float], by: int, at: list[int]) -> str:
     """The markdown row of ``runs`` (one per seed) of ``algo`` on ``task``."""
-    spec = suite.TASKS[task]
-    digits = 2 if spec.metric == "success" or abs(spec.max_score) < 50 else 1
+    digits = suite.score_digits(task)
     runs = sorted(runs, key=lambda r: r["seed"])
     n = len(runs)
     finals = np.array([r["final_score"] for r in runs])

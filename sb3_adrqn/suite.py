@@ -1807,10 +1807,16 @@ def _fmt(x: float, digits: int = 2) -> str:
     return "—" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.{digits}f}"
 
 
+def score_digits(task: str) -> int:
+    """Decimals a table gives the task's scores: 2 for success rates and small returns, 1 for returns of 50 or more."""
+    spec = TASKS[task]
+    return 2 if spec.metric == "success" or abs(spec.max_score) < 50 else 1
+
+
 def task_table(task: str, runs: list[dict[str, Any]], randoms: dict[str, float]) -> str:
     """The per-task markdown table: final scores, normalised, stability, first eval at max, speed."""
     spec = TASKS[task]
-    digits = 2 if spec.metric == "success" or abs(spec.max_score) < 50 else 1
+    digits = score_digits(task)
     unit = "success rate" if spec.metric == "success" else "return"
     lines = [
         f"| algorithm | runs | final {unit}: mean ± std | min – max | normalised | best eval (mean) "
