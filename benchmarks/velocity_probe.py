@@ -29,11 +29,13 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from defaults_sweep import episode_end  # a sibling script, as when run: how a CartPole episode ended
 
 from sb3_adrqn import suite
 
 ENV_ID = "CartPoleNoVel-v1"
 STRETCHES = ((1, 50), (51, 200), (201, 500))
+ENDS = ("angle", "position", "limit")
 #: Bins of the cart's distance from the track's centre, ``|x|`` (the track ends at 2.4), for the greedy action gap.
 POSITION_BINS = ((0.0, 0.8), (0.8, 1.6), (1.6, 2.4))
 
@@ -60,9 +62,6 @@ def greedy_q_values(model: Any, batch: Any, state: Any, start: np.ndarray) -> np
         if model.value_rescaling:
             q = inverse_value_rescale(q)
     return q[0].numpy().astype(np.float64)
-
-
-ENDS = ("angle", "position", "limit")
 
 
 def play(model: Any, episodes: int, seed: int) -> dict[str, Any]:
@@ -101,10 +100,7 @@ def play(model: Any, episodes: int, seed: int) -> dict[str, Any]:
             previous, push = seen, 2.0 * int(action[0]) - 1.0  # the push: -1 left, +1 right
             obs, _, terminated, truncated, _ = env.step(int(action[0]))
             if terminated or truncated:
-                if truncated:
-                    ends.append("limit")
-                else:
-                    ends.append("position" if abs(float(core.state[0])) > core.x_threshold else "angle")
+                ends.append(episode_end(env, truncated=truncated))
                 lengths.append(t)
                 break
         env.close()
@@ -242,8 +238,9 @@ def main() -> None:
         parser.error("--episodes must be at least 2: the probe fits on half of them and scores on the other half")
     jobs = []
     for seed in args.seeds:
-        kwargs = dict(seed=seed, budget=args.budget, steps=sorted(args.steps), episodes=args.episodes)
-        kwargs["episode_seed"] = args.episode_seed
+        kwargs = dict(
+            seed=seed, budget=args.budget, steps=sorted(args.steps), episodes=args.episodes, episode_seed=args.episode_seed
+        )
         jobs.append(suite.Job(run_seed, kwargs, args.output / f"seed{seed}.json", kwargs, f"seed{seed}"))
     report = suite.run_jobs(jobs, workers=args.workers, address=args.address)
     print(table([r for r in report.results if r is not None], sorted(args.steps)))
