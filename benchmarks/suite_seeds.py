@@ -78,7 +78,8 @@ def main() -> None:
         if name not in suite.ALGOS:
             parser.error(f"unknown algorithm {name!r}; expected one of {', '.join(suite.ALGOS)}")
     runs = suite.load_runs(args.output)
-    randoms = {t: suite.random_score(t, cache=args.output / "random_scores.json") for t in args.tasks}
+    cache = args.output / "random_scores.json"  # read where the suite left it; never written: records stay as they are
+    randoms = {t: suite.random_score(t, cache=cache if cache.exists() else None) for t in args.tasks}
     steps = " / ".join(f"{s // 1000}k" if s % 1000 == 0 else str(s) for s in args.at)
     print(
         f"| seeds | final | first eval at max | by {args.by // 1000}k | stable | mean greedy score at {steps} "

@@ -2,6 +2,7 @@
 
 import json
 import os
+import shutil
 from pathlib import Path
 
 import gymnasium as gym
@@ -529,6 +530,19 @@ def test_suite_seeds_script_on_the_committed_records(capsys, monkeypatch):
         monkeypatch.setattr("sys.argv", ["suite_seeds.py", "--output", str(folder), "--tasks", "CartPoleNoVel-v1", *bad])
         with pytest.raises(SystemExit):
             module.main()
+
+
+def test_suite_seeds_script_leaves_a_records_folder_as_it_found_it(capsys, monkeypatch, tmp_path):
+    # A folder without the suite's random_scores.json (a copy of some records, a read-only share): nothing is written.
+    module = load_benchmark("suite_seeds")
+    source = ROOT / "benchmarks" / "results" / "suite-n3-2026-12-20" / "CartPoleNoVel-v1" / "adrqn"
+    shutil.copytree(source, tmp_path / "CartPoleNoVel-v1" / "adrqn")
+    before = sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*"))
+    argv = ["suite_seeds.py", "--output", str(tmp_path), "--tasks", "CartPoleNoVel-v1", "--algos", "adrqn"]
+    monkeypatch.setattr("sys.argv", [*argv, "--seeds", "0", "1"])
+    module.main()
+    assert "`CartPoleNoVel-v1`, `adrqn`" in capsys.readouterr().out
+    assert sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*")) == before
 
 
 def test_suite_pairs_script_on_the_committed_records(capsys, monkeypatch):
