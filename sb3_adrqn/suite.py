@@ -742,6 +742,37 @@ SINCE_PRIORITIZED: tuple[Algo, ...] = (
         "previous action through `PrevActionWrapper`",
         n_steps=5,
     ),
+    ADRQN_DEFAULTS.variant(
+        "adrqn_alpha03",
+        "sb3_adrqn `ADRQN`, library defaults but a flatter priority exponent (`priority_alpha=0.3`, half the "
+        "defaults' 0.6): between the prioritised windows of the defaults (the sooner start) and the uniform ones "
+        "(`adrqn_uniform`, whose final evaluations held at 500 more often); previous action through "
+        "`PrevActionWrapper`",
+        priority_alpha=0.3,
+    ),
+    ADRQN_DEFAULTS.variant(
+        "adrqn_munchausen_tau01",
+        "sb3_adrqn `ADRQN`, `adrqn_munchausen_per` (library defaults plus `munchausen=True`) with a softer policy "
+        "(`entropy_tau=0.1`, 3.3 times the default 0.03): the log-policy bonus that widens the action gaps grows "
+        "with the temperature, against greedy gaps of about 0.7 return units near the track's ends; previous action "
+        "through `PrevActionWrapper`",
+        munchausen=True,
+        entropy_tau=0.1,
+    ),
+    ADRQN_DEFAULTS.variant(
+        "adrqn_eps05",
+        "sb3_adrqn `ADRQN`, library defaults but more exploration once annealed (`exploration_final_eps=0.05`, "
+        "2.5 times the defaults' 0.02): the greedy policy's failures persist over thousands of steps, and the other "
+        "push where its cart runs off the track is tried only on the ε steps; previous action through "
+        "`PrevActionWrapper`",
+        exploration_final_eps=0.05,
+    ),
+    ADRQN_DEFAULTS.variant(
+        "adrqn_eps10",
+        "sb3_adrqn `ADRQN`, library defaults but `exploration_final_eps=0.1` (five times the defaults' 0.02; "
+        "`adrqn_eps05`'s reason), previous action through `PrevActionWrapper`",
+        exploration_final_eps=0.1,
+    ),
 )
 ALGOS: dict[str, Algo] = {
     algo.name: _uniform(_one_step(algo))
