@@ -773,6 +773,18 @@ SINCE_PRIORITIZED: tuple[Algo, ...] = (
         "`adrqn_eps05`'s reason), previous action through `PrevActionWrapper`",
         exploration_final_eps=0.1,
     ),
+    ADRQN_DEFAULTS.variant(
+        "adrqn_phase64_b128_uniform",
+        "sb3_adrqn `ADRQN`, `adrqn_phase64_b128` (`train_freq=64, gradient_steps=32, target_update_interval=64, "
+        "batch_size=128`: the sooner first 500 on CartPoleNoVel) with uniform windows (`prioritized=False`, as "
+        "`adrqn_uniform`, whose final evaluations held at 500 on four of five seeds); previous action through "
+        "`PrevActionWrapper`",
+        train_freq=64,
+        gradient_steps=32,
+        target_update_interval=64,
+        batch_size=128,
+        **UNIFORM,
+    ),
 )
 ALGOS: dict[str, Algo] = {
     algo.name: _uniform(_one_step(algo))
@@ -1883,6 +1895,7 @@ PALETTE_GROUPS: tuple[tuple[str, int, LineStyle], ...] = (
     ("tab20, light", 9, ":"),  # not its light cyan, within 0.075 of its light blue
     ("Dark2", 8, (0, (3, 1, 1, 1, 1, 1))),  # dash-dot-dot
     ("Set1", 9, (0, (5, 1))),  # densely dashed
+    ("Set2", 8, (0, (1, 3))),  # loosely dotted
 )
 
 
@@ -1900,7 +1913,7 @@ def algo_color(algo: str) -> tuple[float, float, float, float]:
     """
     The colour of ``algo`` in every figure: its place in :data:`ALGOS` picks one of matplotlib's ten strong ``tab20``
     colours, then of ``tab20b`` and of ``tab20c``'s three darker shades, then of nine of ``tab20``'s ten light shades
-    (not its light cyan), then of ``Dark2`` and of ``Set1`` (:data:`PALETTE_GROUPS`), so that up to 71 algorithms
+    (not its light cyan), then of ``Dark2``, ``Set1`` and ``Set2`` (:data:`PALETTE_GROUPS`), so that up to 79 algorithms
     never share a colour (``tab10`` has ten: the later algorithms used to share its last one).
     Colours of different groups can come close (``tab20c``'s first blue is nearly ``tab20``'s); :func:`algo_linestyle`
     tells them apart.
@@ -1914,6 +1927,8 @@ def algo_color(algo: str) -> tuple[float, float, float, float]:
         colour = plt.cm.Dark2(place)
     elif group == 5:
         colour = plt.cm.Set1(place)
+    elif group == 6:
+        colour = plt.cm.Set2(place)
     else:  # five hues of four shades each: neighbours in ALGOS step through the hues first
         colour = (plt.cm.tab20b if group == 1 else plt.cm.tab20c)(4 * (place % 5) + place // 5)
     red, green, blue, alpha = colour
@@ -1923,8 +1938,8 @@ def algo_color(algo: str) -> tuple[float, float, float, float]:
 def algo_linestyle(algo: str) -> LineStyle:
     """
     The line style of ``algo``'s learning curves, one per colour group of :func:`algo_color` (:data:`PALETTE_GROUPS`):
-    solid, dashed, dash-dot, dotted, dash-dot-dot, densely dashed, so that two curves whose colours come close still
-    look apart.
+    solid, dashed, dash-dot, dotted, dash-dot-dot, densely dashed, loosely dotted, so that two curves whose colours
+    come close still look apart.
     """
     return PALETTE_GROUPS[_palette_slot(algo)[0]][2]
 
