@@ -3,9 +3,11 @@
 Trains library-default ``ADRQN("MlpLstmPolicy", "CartPoleNoVel-v1", seed=s)`` with ``learn(--budget)`` (the suite's
 budget and schedule; stopped at ``--stop``), one Ray task per seed (``suite.run_jobs``: local by default, ``--address``
 for a cluster; a rerun skips finished seeds). At the end of every update phase from ``--start`` to ``--stop`` (every
-``train_freq`` steps) it keeps a copy of the greedy network (the weight average that ``predict(...,
+256 steps, the defaults' ``train_freq``) it keeps a copy of the greedy network (the weight average that ``predict(...,
 deterministic=True)`` acts with, its queued moves applied to the copy) and of the online network; nothing of the
-training run is touched, so the run is the one a user gets.
+training run is touched, so the run is the one a user gets. ``--hyperparams`` trains other settings instead (JSON
+keywords on top of the defaults); the networks are still kept every 256 steps, so that schedules with shorter phases
+(a ``train_freq`` that divides 256) compare with the defaults per 256 steps.
 
 After training, the greedy network of the ``--reference`` phase plays ``--episodes`` greedy episodes (the ``i``-th
 reset seeded ``--episode-seed + i``); every kept network then reads those same histories (the same observations and
@@ -17,6 +19,7 @@ plays ``--play-episodes`` episodes of its own (the same reset seeds): how often 
 limit in all of them, and how often that changes from one phase to the next.
 
     python benchmarks/greedy_flips.py --output runs/flips --seeds 0 1 2 3 4 --start 15000 --stop 30000
+    python benchmarks/greedy_flips.py --output runs/flips-fast --hyperparams '{"train_freq": 64, "gradient_steps": 32}'
 
 Prints one table row per network (greedy average, online) with the means over seeds and their ranges, and writes each
 seed's numbers to ``<output>/seed<s>.json``.
@@ -27,6 +30,7 @@ from __future__ import annotations
 import argparse
 import copy
 import inspect
+import json
 from pathlib import Path
 from typing import Any
 
@@ -38,6 +42,8 @@ from sb3_adrqn import ADRQN, suite
 
 ENV_ID = "CartPoleNoVel-v1"
 NETS = ("greedy", "online")
+#: How often the networks are kept: the defaults' phase length, ``train_freq`` (256 steps).
+EVERY = int(inspect.signature(ADRQN).parameters["train_freq"].default)
 
 
 def greedy_copy(policy: Any) -> Any:
@@ -166,9 +172,21 @@ def phase_changes(q: np.ndarray, positions: np.ndarray) -> list[dict[str, float 
 
 
 def run_seed(
-    seed: int, budget: int, start: int, stop: int, reference: int, episodes: int, play_episodes: int, episode_seed: int
+    seed: int,
+    budget: int,
+    start: int,
+    stop: int,
+    reference: int,
+    episodes: int,
+    play_episodes: int,
+    episode_seed: int,
+    hyperparams: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """Train the library defaults on CartPoleNoVel, keep each phase's networks from ``start`` to ``stop``, compare them."""
+    """
+    Train the library defaults (with ``hyperparams`` on top) on CartPoleNoVel, keep the networks at the end of every
+    :data:`EVERY` steps from ``start`` to ``stop`` (phase ends: the defaults' phase length, a multiple of any
+    ``train_freq`` that divides it), compare them.
+    """
     from stable_baselines3.common.callbacks import BaseCallback
 
     kept: dict[int, dict[str, Any]] = {}
@@ -176,18 +194,20 @@ def run_seed(
     class Keep(BaseCallback):
         def _on_step(self) -> bool:
             # Called after each env step and before the phase's update, which follows the phase's last step: the
-            # networks kept at step k * train_freq are those after the update of the phase before.
+            # networks kept at step k * EVERY are those after the update of the phase before.
             step = self.num_timesteps
-            if start <= step <= stop and step % self.model.train_freq.frequency == 0:
+            if start <= step <= stop and step % EVERY == 0:
                 policy = self.model.policy
                 kept[step] = {"greedy": greedy_copy(policy), "online": copy.deepcopy(policy.q_net)}
             return step < stop
 
-    model = ADRQN("MlpLstmPolicy", ENV_ID, seed=seed, device="cpu")
+    model = ADRQN("MlpLstmPolicy", ENV_ID, seed=seed, device="cpu", **(hyperparams or {}))
+    if EVERY % model.train_freq.frequency:
+        raise ValueError(f"train_freq={model.train_freq.frequency} does not divide {EVERY}: the kept steps are no phase ends")
     model.learn(budget, callback=Keep())
     steps = sorted(kept)
     if reference not in kept:
-        raise ValueError(f"--reference {reference} is not a kept phase end (every {model.train_freq.frequency} steps)")
+        raise ValueError(f"--reference {reference} is not a kept phase end (every {EVERY} steps)")
     policy, rescaled = model.policy, model.value_rescaling
     histories = play(policy, kept[reference]["greedy"], episodes, episode_seed, rescaled)
     positions = np.concatenate(histories["positions"])
@@ -257,8 +277,16 @@ def main() -> None:
     parser.add_argument("--episode-seed", type=int, default=suite.EVAL_SEED, help="the first episode's reset seed")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--address", help="Ray cluster address (default: a local Ray)")
+    parser.add_argument(
+        "--hyperparams",
+        type=json.loads,
+        help="JSON of ADRQN keywords on top of the defaults, e.g. a faster schedule (its train_freq must divide "
+        f"{EVERY}); default: the library defaults",
+    )
     args = parser.parse_args()
-    frequency = int(inspect.signature(ADRQN).parameters["train_freq"].default)  # the phase ends are its multiples
+    if args.hyperparams is not None and not isinstance(args.hyperparams, dict):
+        parser.error(f"--hyperparams must be a JSON object, got {args.hyperparams!r}")
+    frequency = EVERY
     if not 0 < args.start < args.stop <= args.budget:
         parser.error(f"need 0 < --start < --stop <= --budget, got {args.start}, {args.stop}, {args.budget}")
     if args.stop - args.start < frequency:
@@ -272,7 +300,7 @@ def main() -> None:
         parser.error("--episodes and --play-episodes must be at least 1")
     jobs = []
     for seed in args.seeds:
-        kwargs = dict(
+        kwargs: dict[str, Any] = dict(
             seed=seed,
             budget=args.budget,
             start=args.start,
@@ -282,6 +310,8 @@ def main() -> None:
             play_episodes=args.play_episodes,
             episode_seed=args.episode_seed,
         )
+        if args.hyperparams:  # only then: the done files of the defaults' runs keep their config
+            kwargs["hyperparams"] = args.hyperparams
         jobs.append(suite.Job(run_seed, kwargs, args.output / f"seed{seed}.json", kwargs, f"seed{seed}"))
     report = suite.run_jobs(jobs, workers=args.workers, address=args.address)
     print(table([r for r in report.results if r is not None]))

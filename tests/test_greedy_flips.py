@@ -124,6 +124,34 @@ def test_run_seed_keeps_every_phase_and_leaves_the_training_run_as_a_user_gets_i
         assert th.equal(mine, theirs)
 
 
+def test_other_settings_are_kept_every_256_steps_and_a_schedule_that_does_not_fit_is_refused(script):
+    fast = {"train_freq": 64, "gradient_steps": 4, "target_update_interval": 64}
+    record = script.run_seed(
+        seed=0,
+        budget=2000,
+        start=1024,
+        stop=1536,
+        reference=1280,
+        episodes=1,
+        play_episodes=1,
+        episode_seed=7,
+        hyperparams=fast,
+    )
+    assert record["steps"] == [1024, 1280, 1536]  # every 256 steps, not every 64-step phase
+    with pytest.raises(ValueError, match="does not divide 256"):
+        script.run_seed(
+            seed=0,
+            budget=600,
+            start=256,
+            stop=512,
+            reference=256,
+            episodes=1,
+            play_episodes=1,
+            episode_seed=7,
+            hyperparams={"train_freq": 100},
+        )
+
+
 @pytest.mark.parametrize(
     "argv",
     [
@@ -133,6 +161,8 @@ def test_run_seed_keeps_every_phase_and_leaves_the_training_run_as_a_user_gets_i
         ["--reference", "20001"],
         ["--reference", "40960"],
         ["--episodes", "0"],
+        ["--hyperparams", "[1, 2]"],
+        ["--hyperparams", "{not json"],
     ],
 )
 def test_bad_arguments_are_refused(script, monkeypatch, tmp_path, argv):
