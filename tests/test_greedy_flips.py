@@ -171,10 +171,16 @@ def test_bad_arguments_are_refused(script, monkeypatch, tmp_path, argv):
         script.main()
 
 
-def test_the_committed_records_print_the_results_table(script, monkeypatch, capsys):
-    # docs/results.md's table comes from these records: main() skips the finished seeds and prints it from them.
-    folder = Path(__file__).resolve().parent.parent / "benchmarks" / "results" / "greedy-flips-2026-12-23"
-    monkeypatch.setattr("sys.argv", ["greedy_flips.py", "--output", str(folder)])
+FAST = '{"train_freq": 64, "gradient_steps": 32, "target_update_interval": 64, "batch_size": 128}'
+
+
+@pytest.mark.parametrize(
+    "name, extra", [("greedy-flips-2026-12-23", []), ("greedy-flips-phase64-b128-2026-12-23", ["--hyperparams", FAST])]
+)
+def test_the_committed_records_print_the_results_table(script, monkeypatch, capsys, name, extra):
+    # docs/results.md's tables come from these records: main() skips the finished seeds and prints them from them.
+    folder = Path(__file__).resolve().parent.parent / "benchmarks" / "results" / name
+    monkeypatch.setattr("sys.argv", ["greedy_flips.py", "--output", str(folder), *extra])
     main_output = folder.stat().st_mtime_ns  # nothing there is rewritten
     script.main()
     out = capsys.readouterr().out
