@@ -49,22 +49,12 @@ EVERY = int(inspect.signature(ADRQN).parameters["train_freq"].default)
 def greedy_copy(policy: Any) -> Any:
     """
     A copy of the network that ``policy.predict(..., deterministic=True)`` acts with: the weight average with its
-    queued moves applied (what :meth:`sync_average` would make of it, without changing ``policy``), else the online
-    network.
+    queued moves applied (the policy's own :meth:`sync_average`, run on a copy of the policy, so that ``policy`` is
+    left as it was), else the online network.
     """
-    import torch as th
-
-    if policy.q_net_average is None:
-        return copy.deepcopy(policy.q_net)
-    net = copy.deepcopy(policy.q_net_average)
-    keep = float(policy.average_keep.item())
-    with th.no_grad():
-        for average, online in zip(net.parameters(), policy.q_net.parameters(), strict=True):
-            if keep == 0.0:
-                average.copy_(online)
-            elif keep != 1.0:
-                average.lerp_(online, 1.0 - keep)
-    return net
+    shadow = copy.deepcopy(policy)
+    shadow.sync_average()
+    return shadow.q_net_average if shadow.q_net_average is not None else shadow.q_net
 
 
 def play(policy: Any, net: Any, episodes: int, seed: int, value_rescaling: bool) -> dict[str, Any]:
@@ -113,16 +103,11 @@ def play(policy: Any, net: Any, episodes: int, seed: int, value_rescaling: bool)
     return played
 
 
-def teacher_forced_q(policy: Any, net: Any, observations: list[Any], value_rescaling: bool) -> np.ndarray:
+def history_batch(policy: Any, observations: list[Any]) -> tuple[Any, list[int]]:
     """
-    ``net``'s Q-values (return units) along recorded episodes, from a zero state at each one's start, in one
-    ``nn.LSTM`` pass over all of them (shorter episodes padded at the end; the LSTM is causal, so padding changes no
-    real step): the real steps' ``[n_steps, n_actions]``, the episodes one after another.
+    Recorded episodes as one batch of ``policy``'s observation tensors ``[n_episodes, T, ...]`` (shorter episodes
+    padded at the end with their last observation) and the episodes' lengths: built once, read by every kept network.
     """
-    import torch as th
-
-    from sb3_adrqn.adrqn.adrqn import inverse_value_rescale
-
     lengths = [len(o[next(iter(o))]) if isinstance(o, dict) else len(o) for o in observations]
     longest = max(lengths)
 
@@ -133,13 +118,24 @@ def teacher_forced_q(policy: Any, net: Any, observations: list[Any], value_resca
         batch: Any = {key: np.stack([padded(o[key]) for o in observations]) for key in observations[0]}
         flat = {key: value.reshape(-1, *value.shape[2:]) for key, value in batch.items()}
         tensors = policy.obs_to_tensor(flat)[0]
-        tensors = {key: value.reshape(len(lengths), longest, *value.shape[1:]) for key, value in tensors.items()}
-    else:
-        stacked = np.stack([padded(o) for o in observations])
-        tensors = policy.obs_to_tensor(stacked.reshape(-1, *stacked.shape[2:]))[0]
-        tensors = tensors.reshape(len(lengths), longest, *tensors.shape[1:])
+        return {key: value.reshape(len(lengths), longest, *value.shape[1:]) for key, value in tensors.items()}, lengths
+    stacked = np.stack([padded(o) for o in observations])
+    tensors = policy.obs_to_tensor(stacked.reshape(-1, *stacked.shape[2:]))[0]
+    return tensors.reshape(len(lengths), longest, *tensors.shape[1:]), lengths
+
+
+def teacher_forced_q(net: Any, batch: Any, lengths: list[int], value_rescaling: bool) -> np.ndarray:
+    """
+    ``net``'s Q-values (return units) along the recorded episodes of :func:`history_batch`, from a zero state at each
+    one's start, in one ``nn.LSTM`` pass over all of them (the LSTM is causal, so the padding changes no real step):
+    the real steps' ``[n_steps, n_actions]``, the episodes one after another.
+    """
+    import torch as th
+
+    from sb3_adrqn.adrqn.adrqn import inverse_value_rescale
+
     with th.no_grad():
-        q = net.q_values_sequence(tensors)
+        q = net.q_values_sequence(batch)
         q = inverse_value_rescale(q) if value_rescaling else q
     q_np = q.numpy().astype(np.float64)
     return np.concatenate([q_np[i, :n] for i, n in enumerate(lengths)])
@@ -219,8 +215,9 @@ def run_seed(
         "reference_ends": histories["ends"],
         "bins": [list(b) for b in POSITION_BINS],
     }
+    batch, lengths = history_batch(policy, histories["observations"])
     for name in NETS:
-        q = np.stack([teacher_forced_q(policy, kept[s][name], histories["observations"], rescaled) for s in steps])
+        q = np.stack([teacher_forced_q(kept[s][name], batch, lengths, rescaled) for s in steps])
         record[name] = phase_changes(q, positions)
     own = [play(policy, kept[s]["greedy"], play_episodes, episode_seed, rescaled) for s in steps]
     record["own_lengths"] = [p["lengths"] for p in own]
@@ -286,16 +283,15 @@ def main() -> None:
     args = parser.parse_args()
     if args.hyperparams is not None and not isinstance(args.hyperparams, dict):
         parser.error(f"--hyperparams must be a JSON object, got {args.hyperparams!r}")
-    frequency = EVERY
     if not 0 < args.start < args.stop <= args.budget:
         parser.error(f"need 0 < --start < --stop <= --budget, got {args.start}, {args.stop}, {args.budget}")
-    if args.stop - args.start < frequency:
-        parser.error(f"--start to --stop must hold two phase ends (every {frequency} steps)")
+    if args.stop - args.start < EVERY:
+        parser.error(f"--start to --stop must hold two phase ends (every {EVERY} steps)")
     if args.reference is None:
         middle = (args.start + args.stop) // 2
-        args.reference = max(frequency * ((middle + frequency - 1) // frequency), frequency)
-    if not (args.start <= args.reference <= args.stop and args.reference % frequency == 0):
-        parser.error(f"--reference must be a multiple of {frequency} in --start..--stop, got {args.reference}")
+        args.reference = max(EVERY * ((middle + EVERY - 1) // EVERY), EVERY)
+    if not (args.start <= args.reference <= args.stop and args.reference % EVERY == 0):
+        parser.error(f"--reference must be a multiple of {EVERY} in --start..--stop, got {args.reference}")
     if args.episodes < 1 or args.play_episodes < 1:
         parser.error("--episodes and --play-episodes must be at least 1")
     jobs = []

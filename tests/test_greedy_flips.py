@@ -63,7 +63,9 @@ def test_teacher_forced_values_are_those_the_episodes_were_played_with(script):
     net = script.greedy_copy(policy)
     played = script.play(policy, net, episodes=3, seed=11, value_rescaling=model.value_rescaling)
     assert len(played["lengths"]) == len(played["ends"]) == 3 and set(played["ends"]) <= {"angle", "position", "limit"}
-    q = script.teacher_forced_q(policy, net, played["observations"], model.value_rescaling)
+    batch, lengths = script.history_batch(policy, played["observations"])
+    assert lengths == played["lengths"]
+    q = script.teacher_forced_q(net, batch, lengths, model.value_rescaling)
     assert q.shape == (sum(played["lengths"]), 2)
     np.testing.assert_allclose(q, np.concatenate(played["q_values"]), rtol=1e-5, atol=1e-5)
     # The same episodes through predict: the pushes played are the greedy network's.
