@@ -40,10 +40,11 @@ ENDS = ("angle", "position", "limit")
 POSITION_BINS = ((0.0, 0.8), (0.8, 1.6), (1.6, 2.4))
 
 
-def greedy_q_values(model: Any, batch: Any, state: Any, start: np.ndarray) -> np.ndarray:
+def greedy_step(model: Any, batch: Any, state: Any, start: np.ndarray) -> tuple[np.ndarray, int, tuple[np.ndarray, ...]]:
     """
-    The Q-values ``[n_actions]`` (in return units: unrescaled) with which ``predict(batch, state, start,
-    deterministic=True)`` picks its action: the greedy network's (the weight average when the policy keeps one).
+    One step of ``predict(batch, state, start, deterministic=True)`` in one pass of the greedy network (the weight
+    average when the policy keeps one): the Q-values ``[n_actions]`` it picks its action by, in return units
+    (unrescaled), the action (their argmax, as ``predict`` takes it) and the next state ``(h, c)``.
     """
     import torch as th
 
@@ -58,10 +59,11 @@ def greedy_q_values(model: Any, batch: Any, state: Any, start: np.ndarray) -> np
             states = tuple(th.as_tensor(np.asarray(s), dtype=th.float32) for s in state[:2])
         policy.sync_average()
         net = policy.q_net_average if policy.q_net_average is not None else policy.q_net
-        q, _ = net(obs, states, th.as_tensor(start, dtype=th.float32))
+        q, (h, c) = net(obs, states, th.as_tensor(start, dtype=th.float32))
+        action = int(q[0].argmax()) + int(policy.action_space.start)
         if model.value_rescaling:
             q = inverse_value_rescale(q)
-    return q[0].numpy().astype(np.float64)
+    return q[0].numpy().astype(np.float64), action, (h.numpy(), c.numpy())
 
 
 def play(model: Any, episodes: int, seed: int) -> dict[str, Any]:
@@ -69,7 +71,7 @@ def play(model: Any, episodes: int, seed: int) -> dict[str, Any]:
     ``episodes`` greedy episodes of ``model`` on ``CartPoleNoVel-v1`` (with ``PrevActionWrapper`` when the model takes
     the previous action), seeded ``seed + i``: per step the LSTM state ``[h ‖ c]`` after the observation, the two
     latest observations and the push between them ``[x_t, θ_t, x_t − x_{t−1}, θ_t − θ_{t−1}, ±1]`` (differences and push 0 at
-    the first step), the true state, the greedy Q-values the action was picked by (:func:`greedy_q_values`) and the
+    the first step), the true state, the greedy Q-values the action was picked by (:func:`greedy_step`) and the
     step's index in the episode (from 1); per episode its length and how it ended.
     """
     import gymnasium as gym
@@ -88,8 +90,8 @@ def play(model: Any, episodes: int, seed: int) -> dict[str, Any]:
         while True:
             seen = np.asarray(obs["obs"] if isinstance(obs, dict) else obs, dtype=np.float64)[[0, 2]]  # x, θ
             batch = {key: value[None] for key, value in obs.items()} if isinstance(obs, dict) else obs[None]
-            q_values.append(greedy_q_values(model, batch, state, start))
-            action, state = model.predict(batch, state=state, episode_start=start, deterministic=True)
+            q, action, state = greedy_step(model, batch, state, start)
+            q_values.append(q)
             start[:] = False
             t += 1
             memory.append(np.concatenate([np.ravel(state[0]), np.ravel(state[1])]))
@@ -97,8 +99,8 @@ def play(model: Any, episodes: int, seed: int) -> dict[str, Any]:
             true.append(np.asarray(core.state, dtype=np.float64))
             index.append(t)
             episode.append(i)
-            previous, push = seen, 2.0 * int(action[0]) - 1.0  # the push: -1 left, +1 right
-            obs, _, terminated, truncated, _ = env.step(int(action[0]))
+            previous, push = seen, 2.0 * action - 1.0  # the push: -1 left, +1 right
+            obs, _, terminated, truncated, _ = env.step(action)
             if terminated or truncated:
                 ends.append(episode_end(env, truncated=truncated))
                 lengths.append(t)

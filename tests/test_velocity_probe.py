@@ -32,6 +32,26 @@ def test_the_probe_scores_held_out_steps_per_stretch(script):
     assert script.probe_r2(features[early], linear[early], train[early], index[early])[1:] == [None, None]
 
 
+@pytest.mark.parametrize("algo", ["adrqn", "drqn"])
+def test_greedy_step_is_predict(script, algo):
+    """One pass of the greedy network gives ``predict``'s action and state, and the Q-values it picked by."""
+    from sb3_adrqn import DRQN
+
+    env = gym.make("CartPoleNoVel-v1")
+    model = (ADRQN if algo == "adrqn" else DRQN)("MlpLstmPolicy", PrevActionWrapper(env) if algo == "adrqn" else env, seed=0)
+    model.learn(600)  # a weight average that differs from the online network
+    obs = model.get_env().reset()
+    state, start = None, np.ones((1,), dtype=bool)
+    for _ in range(20):
+        q, action, next_state = script.greedy_step(model, obs, state, start)
+        expected, expected_state = model.predict(obs, state=state, episode_start=start, deterministic=True)
+        assert action == int(expected[0]) == int(np.argmax(q))
+        np.testing.assert_array_equal(next_state[0], expected_state[0])
+        np.testing.assert_array_equal(next_state[1], expected_state[1])
+        obs, _, done, _ = model.get_env().step(np.array([action]))
+        state, start = next_state, done
+
+
 def test_play_records_each_step_against_the_true_state(script):
     env = PrevActionWrapper(gym.make("CartPoleNoVel-v1"))
     model = ADRQN("MlpLstmPolicy", env, seed=0)  # untrained: its poles fall within a few dozen steps
