@@ -1531,6 +1531,31 @@ def current_settings(invocations: list[dict[str, Any]]) -> dict[str, Any] | None
     }
 
 
+def commands_for(invocations: list[dict[str, Any]], runs: list[dict[str, Any]]) -> list[str]:
+    """
+    The commands, oldest first and each once, of the invocations made with the latest settings (as
+    :func:`current_settings` groups them) that asked for one of the ``(task, algorithm)`` pairs of ``runs``: a report
+    of some of the runs under an output folder names what made those, not every study the folder holds.
+
+    :param invocations: The invocations of ``suite.json`` (:func:`read_manifest`).
+    :param runs: The runs the report covers (:func:`load_runs`, narrowed).
+    """
+    latest = current_settings(invocations)
+    if latest is None:
+        return []
+    settings = ("budget_scale", "eval_episodes", "device")
+    made = {(r["task"], r["algo"]) for r in runs}
+    return list(
+        dict.fromkeys(
+            inv["command"]
+            for inv in invocations
+            if inv.get("command")
+            and all(inv[k] == latest[k] for k in settings)
+            and any((task, algo) in made for task in inv["tasks"] for algo in inv["algos"])
+        )
+    )
+
+
 # ----------------------------------------------------------------------------------------------------------------------
 # Aggregation
 
@@ -2082,7 +2107,7 @@ def report(
     agg = aggregate(runs, randoms, expected, reps=reps) if runs else None
     figures = docs / "figures"
     lines = [f"<!-- {SECTION} -->", "## POMDP suite: library-default ADRQN vs RecurrentPPO, DRQN, DDRQN, DQN", ""]
-    made_by = manifest.get("commands") or ["(unknown: no suite.json)"]
+    made_by = commands_for(read_manifest(output), runs) or manifest.get("commands") or ["(unknown: no suite.json)"]
     mach = manifest.get("machine") or machine()
     lines += ["Runs made by:", "", "```bash", *made_by, "```", ""]
     if command and command not in made_by:

@@ -600,6 +600,29 @@ def test_report_only_covers_the_tasks_and_algorithms_asked_for(tmp_path, capsys)
         suite.report(folder, docs=tmp_path, algos=["adrqn_nope"], write=False, log=None)
 
 
+def test_report_names_the_commands_of_the_runs_it_covers():
+    # A folder that holds several studies: a report of some of its runs lists only the commands that asked for them,
+    # among the invocations with the latest settings.
+    def inv(command, tasks, algos, scale=1.0):
+        return dict(command=command, tasks=tasks, algos=algos, seeds=[0], budget_scale=scale, eval_episodes=None, device="cpu")
+
+    invocations = [
+        inv("a", ["CartPoleNoVel-v1"], ["adrqn", "rppo"]),
+        inv("b", ["TMaze-v0"], ["adrqn"]),
+        inv("quick", ["CartPoleNoVel-v1"], ["adrqn"], scale=0.01),
+        inv("c", ["CartPoleNoVel-v1", "TMaze-v0"], ["drqn"]),
+        inv("a", ["CartPoleNoVel-v1"], ["adrqn"]),
+    ]
+    runs = [dict(task="CartPoleNoVel-v1", algo="adrqn"), dict(task="TMaze-v0", algo="drqn")]
+    assert suite.commands_for(invocations, runs) == ["a", "c"]
+    assert suite.commands_for(invocations, [dict(task="TMaze-v0", algo="rppo")]) == []
+    assert suite.commands_for([], runs) == []
+    folder = ROOT / "benchmarks" / "results" / "suite-n3-2026-12-20"
+    section = suite.report(folder, algos=["adrqn_alpha03"], tasks=["CartPoleNoVel-v1"], write=False, log=None, reps=20)
+    made_by = section.split("Runs made by:")[1].split("```bash")[1].split("```")[0].strip().splitlines()
+    assert made_by and all("adrqn_alpha03" in line for line in made_by), made_by
+
+
 def test_tmaze_gaps_script_probes_the_greedy_values(capsys, monkeypatch):
     # benchmarks/tmaze_gaps.py: the greedy Q gaps along the optimal T-maze path during a suite entry's training.
     module = load_benchmark("tmaze_gaps")
