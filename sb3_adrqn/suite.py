@@ -1516,18 +1516,39 @@ def current_settings(invocations: list[dict[str, Any]]) -> dict[str, Any] | None
     """
     if not invocations:
         return None
-    last = invocations[-1]
-
-    def settings(inv: dict[str, Any]) -> tuple[Any, ...]:
-        return inv["budget_scale"], inv["eval_episodes"], inv["device"]
-
-    same = [inv for inv in invocations if settings(inv) == settings(last)]
+    last, same = invocations[-1], _with_latest_settings(invocations)
     return {
         **last,
         "tasks": [t for t in TASKS if any(t in inv["tasks"] for inv in same)],
         "algos": [a for a in ALGOS if any(a in inv["algos"] for inv in same)],
         "seeds": sorted({s for inv in same for s in inv["seeds"]}),
         "commands": list(dict.fromkeys(inv["command"] for inv in same if inv.get("command"))),
+    }
+
+
+def _with_latest_settings(invocations: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The invocations made with the budget scale, episodes and device of the latest one (which fill one study)."""
+
+    def settings(inv: dict[str, Any]) -> tuple[Any, ...]:
+        return inv["budget_scale"], inv["eval_episodes"], inv["device"]
+
+    return [inv for inv in invocations if settings(inv) == settings(invocations[-1])] if invocations else []
+
+
+def asked_runs(invocations: list[dict[str, Any]]) -> set[tuple[str, str, int]]:
+    """
+    The ``(task, algorithm, seed)`` runs that the invocations made with the latest settings (as :func:`current_settings`
+    groups them) asked for: in a folder that holds several studies, the seeds of one pair are those its own invocations
+    named, not every seed of the folder.
+
+    :param invocations: The invocations of ``suite.json`` (:func:`read_manifest`).
+    """
+    return {
+        (task, algo, int(seed))
+        for inv in _with_latest_settings(invocations)
+        for task in inv["tasks"]
+        for algo in inv["algos"]
+        for seed in inv["seeds"]
     }
 
 
@@ -1540,18 +1561,12 @@ def commands_for(invocations: list[dict[str, Any]], runs: list[dict[str, Any]]) 
     :param invocations: The invocations of ``suite.json`` (:func:`read_manifest`).
     :param runs: The runs the report covers (:func:`load_runs`, narrowed).
     """
-    latest = current_settings(invocations)
-    if latest is None:
-        return []
-    settings = ("budget_scale", "eval_episodes", "device")
     made = {(r["task"], r["algo"]) for r in runs}
     return list(
         dict.fromkeys(
             inv["command"]
-            for inv in invocations
-            if inv.get("command")
-            and all(inv[k] == latest[k] for k in settings)
-            and any((task, algo) in made for task in inv["tasks"] for algo in inv["algos"])
+            for inv in _with_latest_settings(invocations)
+            if inv.get("command") and any((task, algo) in made for task in inv["tasks"] for algo in inv["algos"])
         )
     )
 
@@ -1730,7 +1745,9 @@ def aggregate(
 
     :param runs: Results of :func:`load_runs`.
     :param randoms: Normalisation 0 per task.
-    :param expected: ``tasks``, ``algos`` and ``seeds`` that were asked for (to say what is missing).
+    :param expected: ``tasks``, ``algos`` and ``seeds`` that were asked for (to say what is missing); with ``asked``
+        (:func:`asked_runs`), only its ``(task, algorithm, seed)`` triples among them (the seeds asked for each pair,
+        not every seed of any invocation).
     :param reps: Bootstrap replications.
     :param seed: Seed of the bootstrap.
     :param pairs: The ``(X, Y)`` pairs whose probability of improvement P(X > Y) to give, each over the tasks where
@@ -1816,11 +1833,13 @@ def _aggregate(
     algos = [a for a in ALGOS if ALGOS[a].tasks is None and any(algo == a for _, algo in table)]
     missing = []
     if expected:
+        asked = expected.get("asked")
         for task in expected["tasks"]:
             for algo in expected["algos"]:
                 if not ALGOS[algo].runs_on(task):
                     continue
-                lost = [s for s in expected["seeds"] if s not in table.get((task, algo), {})]
+                seeds = expected["seeds"] if asked is None else sorted(s for t, a, s in asked if (t, a) == (task, algo))
+                lost = [s for s in seeds if s not in table.get((task, algo), {})]
                 if lost:
                     missing.append(f"{task} / {algo}: seeds {lost}")
     if not algos:
@@ -2101,6 +2120,7 @@ def report(
     if expected is not None:  # what was asked for, within what this report covers
         expected["tasks"] = [t for t in expected["tasks"] if tasks is None or t in tasks]
         expected["algos"] = [a for a in expected["algos"] if algos is None or a in algos]
+        expected["asked"] = asked_runs(read_manifest(output))
     tasks = [t for t in TASKS if any(r["task"] == t for r in runs)]
     reported = {r["algo"] for r in runs}
     randoms = {t: random_score(t, cache=output / "random_scores.json") for t in tasks}

@@ -617,10 +617,23 @@ def test_report_names_the_commands_of_the_runs_it_covers():
     assert suite.commands_for(invocations, runs) == ["a", "c"]
     assert suite.commands_for(invocations, [dict(task="TMaze-v0", algo="rppo")]) == []
     assert suite.commands_for([], runs) == []
+    # The runs asked for, per pair: a pair's seeds are those its own invocations named.
+    invocations[1]["seeds"] = [0, 1, 2]
+    assert suite.asked_runs(invocations) == {
+        ("CartPoleNoVel-v1", "adrqn", 0),
+        ("CartPoleNoVel-v1", "rppo", 0),
+        *(("TMaze-v0", "adrqn", s) for s in (0, 1, 2)),
+        ("CartPoleNoVel-v1", "drqn", 0),
+        ("TMaze-v0", "drqn", 0),
+    }
+    assert suite.asked_runs([]) == set()
     folder = ROOT / "benchmarks" / "results" / "suite-n3-2026-12-20"
     section = suite.report(folder, algos=["adrqn_alpha03"], tasks=["CartPoleNoVel-v1"], write=False, log=None, reps=20)
     made_by = section.split("Runs made by:")[1].split("```bash")[1].split("```")[0].strip().splitlines()
     assert made_by and all("adrqn_alpha03" in line for line in made_by), made_by
+    # Ten seeds of one entry and five of another in the folder: five are not missing from the other.
+    section = suite.report(folder, algos=["adrqn", "rppo"], tasks=["FlickerCartPole-v1"], write=False, log=None, reps=20)
+    assert "Missing runs: none." in section
 
 
 def test_tmaze_gaps_script_probes_the_greedy_values(capsys, monkeypatch):
