@@ -2037,6 +2037,9 @@ def plot_aggregates(agg: Aggregate, figures: Path) -> list[Path]:
     _, _, plot_utils = import_rliable()
     figures.mkdir(parents=True, exist_ok=True)
     colors = {algo: algo_color(algo) for algo in agg.algos}
+    # Each algorithm's line style as in its learning curves: two colours that come close (adrqn's and dqn's blues)
+    # still look apart in the profile and its legend.
+    styles = {algo: algo_linestyle(algo) for algo in agg.algos}
     fig, _ = plot_utils.plot_interval_estimates(
         agg.point,
         agg.interval,
@@ -2059,10 +2062,12 @@ def plot_aggregates(agg: Aggregate, figures: Path) -> list[Path]:
         agg.tau,
         performance_profile_cis=agg.profile_cis,
         colors=colors,
+        linestyles=styles,
         xlabel=r"Normalised score $(\tau)$",
         ax=ax,
     )
-    ax.legend([plt.Line2D([0], [0], color=colors[a]) for a in agg.algos], agg.algos, fontsize=8, loc="upper right")
+    handles = [plt.Line2D([0], [0], color=colors[a], ls=styles[a]) for a in agg.algos]
+    ax.legend(handles, agg.algos, fontsize=8, loc="upper right")
     ax.set_title("Performance profile (95% CIs)", fontsize=9)
     fig.tight_layout()
     profile_path = figures / "suite_profile.png"

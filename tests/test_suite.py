@@ -480,6 +480,25 @@ def test_every_algorithm_has_a_colour_of_its_own():
             assert not close or suite.algo_linestyle(a) != suite.algo_linestyle(b), (a, b)
 
 
+def test_the_profile_draws_each_algorithm_in_its_line_style(tmp_path, monkeypatch):
+    # adrqn's and dqn's colours come close: the performance profile and its legend tell them apart by line style.
+    folder = ROOT / "benchmarks" / "results" / "suite-n3-2026-12-20"
+    runs = [r for r in suite.load_runs(folder) if r["task"] == "FlickerAcrobot-v1" and r["algo"] in ("adrqn", "dqn")]
+    randoms = {"FlickerAcrobot-v1": suite.random_score("FlickerAcrobot-v1", cache=folder / "random_scores.json")}
+    agg = suite.aggregate(runs, randoms, None, reps=20)
+    _, _, plot_utils = suite.import_rliable()
+    real, seen = plot_utils.plot_performance_profiles, {}
+
+    def spy(*args, **kwargs):
+        seen.update(kwargs)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(plot_utils, "plot_performance_profiles", spy)
+    paths = suite.plot_aggregates(agg, tmp_path)
+    assert seen["linestyles"] == {"adrqn": suite.algo_linestyle("adrqn"), "dqn": suite.algo_linestyle("dqn")}
+    assert seen["linestyles"]["adrqn"] != seen["linestyles"]["dqn"] and all(p.exists() for p in paths)
+
+
 def test_versions_name_the_code_that_ran():
     from sb3_adrqn.suite import versions
 
