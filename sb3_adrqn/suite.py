@@ -2108,7 +2108,8 @@ def report(
     from sb3_adrqn.report import write_section
 
     output, docs = Path(output), Path(docs)
-    manifest = current_settings(read_manifest(output)) or {}
+    invocations = read_manifest(output)
+    manifest = current_settings(invocations) or {}
     runs, stale = load_runs(output), []
     if manifest:  # only the runs made with the latest settings (a smoke run's leftovers are not mixed in)
         wanted = {
@@ -2125,14 +2126,14 @@ def report(
     if expected is not None:  # what was asked for, within what this report covers
         expected["tasks"] = [t for t in expected["tasks"] if tasks is None or t in tasks]
         expected["algos"] = [a for a in expected["algos"] if algos is None or a in algos]
-        expected["asked"] = asked_runs(read_manifest(output))
+        expected["asked"] = asked_runs(invocations)
     tasks = [t for t in TASKS if any(r["task"] == t for r in runs)]
     reported = {r["algo"] for r in runs}
     randoms = {t: random_score(t, cache=output / "random_scores.json") for t in tasks}
     agg = aggregate(runs, randoms, expected, reps=reps) if runs else None
     figures = docs / "figures"
     lines = [f"<!-- {SECTION} -->", "## POMDP suite: library-default ADRQN vs RecurrentPPO, DRQN, DDRQN, DQN", ""]
-    made_by = commands_for(read_manifest(output), runs) or manifest.get("commands") or ["(unknown: no suite.json)"]
+    made_by = commands_for(invocations, runs) or manifest.get("commands") or ["(unknown: no suite.json)"]
     mach = manifest.get("machine") or machine()
     lines += ["Runs made by:", "", "```bash", *made_by, "```", ""]
     if command and command not in made_by:
