@@ -2133,7 +2133,10 @@ def report(
     agg = aggregate(runs, randoms, expected, reps=reps) if runs else None
     figures = docs / "figures"
     lines = [f"<!-- {SECTION} -->", "## POMDP suite: library-default ADRQN vs RecurrentPPO, DRQN, DDRQN, DQN", ""]
-    made_by = commands_for(invocations, runs) or manifest.get("commands") or ["(unknown: no suite.json)"]
+    if invocations:  # the invocations that asked for these runs; none where the runs were copied in without theirs
+        made_by = commands_for(invocations, runs) or ["(not recorded: no invocation in suite.json asked for these runs)"]
+    else:
+        made_by = ["(unknown: no suite.json)"]
     mach = manifest.get("machine") or machine()
     lines += ["Runs made by:", "", "```bash", *made_by, "```", ""]
     if command and command not in made_by:

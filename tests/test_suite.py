@@ -655,6 +655,25 @@ def test_report_names_the_commands_of_the_runs_it_covers():
     assert "Missing runs: none." in section
 
 
+def test_report_of_runs_no_invocation_asked_for_says_so(tmp_path):
+    # Runs copied into a folder without their invocation: the report does not name the folder's other commands.
+    folder = ROOT / "benchmarks" / "results" / "suite-n3-2026-12-20"
+    seed = tmp_path / "TMaze-v0" / "drqn" / "seed0"
+    seed.mkdir(parents=True)
+    for name in ("result.json", "done.json"):
+        shutil.copy(folder / "TMaze-v0" / "drqn" / "seed0" / name, seed / name)
+    manifest = json.loads((folder / "suite.json").read_text())
+    manifest["invocations"] = [
+        inv for inv in manifest["invocations"] if "TMaze-v0" not in inv["tasks"] and inv.get("budget_scale") == 1.0
+    ][-1:]
+    assert manifest["invocations"]
+    (tmp_path / "suite.json").write_text(json.dumps(manifest))
+    section = suite.report(tmp_path, docs=tmp_path / "docs", write=False, log=None, reps=20)
+    made_by = section.split("Runs made by:")[1].split("```bash")[1].split("```")[0].strip().splitlines()
+    assert made_by == ["(not recorded: no invocation in suite.json asked for these runs)"]
+    assert manifest["invocations"][0]["command"] not in section
+
+
 def test_tmaze_gaps_script_probes_the_greedy_values(capsys, monkeypatch):
     # benchmarks/tmaze_gaps.py: the greedy Q gaps along the optimal T-maze path during a suite entry's training.
     module = load_benchmark("tmaze_gaps")
