@@ -582,6 +582,13 @@ SINCE_THREE_STEP: tuple[Algo, ...] = (
         prioritized=True,
     ),
 )
+#: The T-maze's two window settings (32-step windows, half of each batch from episode starts) with half the updates per
+#: 256-step phase, which keeps a phase's cost near the defaults': ``adrqn_seq32_starts_g64`` and its variants.
+SEQ32_STARTS_G64: dict[str, Any] = {
+    "sequence_length": 32,
+    "replay_buffer_kwargs": {"episode_start_fraction": 0.5},
+    "gradient_steps": 64,
+}
 #: Entries defined since prioritised replay became the class default: they measure on top of today's defaults, as they
 #: are (not through :func:`_uniform`). The ``*_uniform`` entries run the defaults before (uniform windows); the runs
 #: of ``adrqn_per``, ``drqn_per`` and ``ddrqn_per``, which measured today's defaults before they were, are the records
@@ -784,6 +791,34 @@ SINCE_PRIORITIZED: tuple[Algo, ...] = (
         target_update_interval=64,
         batch_size=128,
         **UNIFORM,
+    ),
+    ADRQN_DEFAULTS.variant(
+        "adrqn_seq32_starts_g64",
+        "sb3_adrqn `ADRQN`, library defaults (prioritised windows) with the T-maze's two window settings on every "
+        "task (`sequence_length=32`, half of each batch from episode starts: `replay_buffer_kwargs=dict("
+        "episode_start_fraction=0.5)`) and half the updates (`gradient_steps=64` per 256-step phase), so that a phase "
+        "costs about what the defaults' 128 updates of 10-step windows do; previous action through `PrevActionWrapper`",
+        **SEQ32_STARTS_G64,
+    ),
+    ADRQN_DEFAULTS.variant(
+        "adrqn_seq32_g64",
+        "`adrqn_seq32_starts_g64` without the episode-start windows: library defaults (prioritised windows) with "
+        "32-step windows and `gradient_steps=64`, previous action through `PrevActionWrapper`",
+        sequence_length=32,
+        gradient_steps=64,
+    ),
+    ADRQN_DEFAULTS.variant(
+        "adrqn_g64",
+        "sb3_adrqn `ADRQN`, library defaults but half the updates per 256-step phase (`gradient_steps=64`: a replay "
+        "ratio of 160 trained steps per env step instead of 320; `adrqn_updates256` doubles it), previous action "
+        "through `PrevActionWrapper`",
+        gradient_steps=64,
+    ),
+    ADRQN_DEFAULTS.variant(
+        "adrqn_seq32_starts25_g64",
+        "`adrqn_seq32_starts_g64` with a quarter of each batch from episode starts instead of half "
+        "(`replay_buffer_kwargs=dict(episode_start_fraction=0.25)`), previous action through `PrevActionWrapper`",
+        **{**SEQ32_STARTS_G64, "replay_buffer_kwargs": {"episode_start_fraction": 0.25}},
     ),
 )
 ALGOS: dict[str, Algo] = {
@@ -1512,7 +1547,7 @@ def read_manifest(output: str | Path) -> list[dict[str, Any]]:
 def current_settings(invocations: list[dict[str, Any]]) -> dict[str, Any] | None:
     """
     What the latest invocation asked for, with the tasks, algorithms and seeds of every invocation made with the same
-    budget scale, episodes and device (several invocations can fill one study), and their commands.
+    budget scale, episodes and device (several invocations can fill one study).
     """
     if not invocations:
         return None
@@ -1522,7 +1557,6 @@ def current_settings(invocations: list[dict[str, Any]]) -> dict[str, Any] | None
         "tasks": [t for t in TASKS if any(t in inv["tasks"] for inv in same)],
         "algos": [a for a in ALGOS if any(a in inv["algos"] for inv in same)],
         "seeds": sorted({s for inv in same for s in inv["seeds"]}),
-        "commands": list(dict.fromkeys(inv["command"] for inv in same if inv.get("command"))),
     }
 
 

@@ -220,7 +220,6 @@ def test_an_interrupted_suite_still_records_its_command(tmp_path, monkeypatch):
     assert [inv["command"] for inv in invocations] == ["first", "stopped"]
     assert invocations[0]["finished_at"] is not None and invocations[0]["ran"] == 0
     assert invocations[1]["finished_at"] is None and "ran" not in invocations[1]
-    assert suite.current_settings(invocations)["commands"] == ["first", "stopped"]
 
 
 def test_run_jobs_skips_jobs_whose_done_file_matches_and_reports_failures(tmp_path, local_ray):
@@ -384,6 +383,24 @@ def test_every_algorithm_builds_with_library_defaults():
     assert model.observation_space.shape == (12,)
     model, _, _ = suite.build("adrqn", "TMaze-v0", seed=0)
     assert model.buffer_size == ADRQN.__init__.__defaults__[1]  # nothing passed but the env and the seed
+
+
+def test_every_sb3_adrqn_entry_builds_with_its_settings():
+    # An entry whose kwargs a class refuses, or that lands on another attribute, would fail mid-suite (a Ray task's
+    # error after the others ran) or measure something else: build each once, on the first task it runs on.
+    vector_tasks = [t for t in suite.TASKS if not t.startswith("MinAtar")]
+    for name, algo in suite.ALGOS.items():
+        if algo.model_class is None:
+            continue
+        task = next(t for t in vector_tasks if algo.runs_on(t))
+        model, _, _ = suite.build(name, task, seed=0)
+        assert type(model).__name__ == algo.model_class, name
+        for key in ("sequence_length", "gradient_steps", "batch_size", "n_steps", "prioritized", "stored_state"):
+            if key in algo.kwargs:
+                assert getattr(model, key) == algo.kwargs[key], (name, key)
+        fraction = algo.kwargs.get("replay_buffer_kwargs", {}).get("episode_start_fraction")
+        if fraction is not None:
+            assert model.replay_buffer.episode_start_fraction == fraction, name
 
 
 def test_learning_rate_strings_are_zoo_schedules():
