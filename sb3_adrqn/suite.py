@@ -583,12 +583,17 @@ SINCE_THREE_STEP: tuple[Algo, ...] = (
     ),
 )
 #: The T-maze's two window settings (32-step windows, half of each batch from episode starts) with half the updates per
-#: 256-step phase, which keeps a phase's cost near the defaults': ``adrqn_seq32_starts_g64`` and its variants.
-SEQ32_STARTS_G64: dict[str, Any] = {
-    "sequence_length": 32,
-    "replay_buffer_kwargs": {"episode_start_fraction": 0.5},
-    "gradient_steps": 64,
-}
+#: 256-step phase, which keeps a phase's cost near the defaults', on every task: the base of the entries that vary it.
+ADRQN_SEQ32_STARTS_G64 = ADRQN_DEFAULTS.variant(
+    "adrqn_seq32_starts_g64",
+    "sb3_adrqn `ADRQN`, library defaults (prioritised windows) with the T-maze's two window settings on every "
+    "task (`sequence_length=32`, half of each batch from episode starts: `replay_buffer_kwargs=dict("
+    "episode_start_fraction=0.5)`) and half the updates (`gradient_steps=64` per 256-step phase), so that a phase "
+    "costs about what the defaults' 128 updates of 10-step windows do; previous action through `PrevActionWrapper`",
+    sequence_length=32,
+    replay_buffer_kwargs={"episode_start_fraction": 0.5},
+    gradient_steps=64,
+)
 #: Entries defined since prioritised replay became the class default: they measure on top of today's defaults, as they
 #: are (not through :func:`_uniform`). The ``*_uniform`` entries run the defaults before (uniform windows); the runs
 #: of ``adrqn_per``, ``drqn_per`` and ``ddrqn_per``, which measured today's defaults before they were, are the records
@@ -792,14 +797,7 @@ SINCE_PRIORITIZED: tuple[Algo, ...] = (
         batch_size=128,
         **UNIFORM,
     ),
-    ADRQN_DEFAULTS.variant(
-        "adrqn_seq32_starts_g64",
-        "sb3_adrqn `ADRQN`, library defaults (prioritised windows) with the T-maze's two window settings on every "
-        "task (`sequence_length=32`, half of each batch from episode starts: `replay_buffer_kwargs=dict("
-        "episode_start_fraction=0.5)`) and half the updates (`gradient_steps=64` per 256-step phase), so that a phase "
-        "costs about what the defaults' 128 updates of 10-step windows do; previous action through `PrevActionWrapper`",
-        **SEQ32_STARTS_G64,
-    ),
+    ADRQN_SEQ32_STARTS_G64,
     ADRQN_DEFAULTS.variant(
         "adrqn_seq32_g64",
         "`adrqn_seq32_starts_g64` without the episode-start windows: library defaults (prioritised windows) with "
@@ -814,11 +812,11 @@ SINCE_PRIORITIZED: tuple[Algo, ...] = (
         "through `PrevActionWrapper`",
         gradient_steps=64,
     ),
-    ADRQN_DEFAULTS.variant(
+    ADRQN_SEQ32_STARTS_G64.variant(
         "adrqn_seq32_starts25_g64",
         "`adrqn_seq32_starts_g64` with a quarter of each batch from episode starts instead of half "
         "(`replay_buffer_kwargs=dict(episode_start_fraction=0.25)`), previous action through `PrevActionWrapper`",
-        **{**SEQ32_STARTS_G64, "replay_buffer_kwargs": {"episode_start_fraction": 0.25}},
+        replay_buffer_kwargs={"episode_start_fraction": 0.25},
     ),
 )
 ALGOS: dict[str, Algo] = {
