@@ -818,6 +818,28 @@ SINCE_PRIORITIZED: tuple[Algo, ...] = (
         "(`replay_buffer_kwargs=dict(episode_start_fraction=0.25)`), previous action through `PrevActionWrapper`",
         replay_buffer_kwargs={"episode_start_fraction": 0.25},
     ),
+    ADRQN_SEQ32_STARTS_G64.variant(
+        "adrqn_seq32_starts25_g64_mean",
+        "`adrqn_seq32_starts25_g64` with the episode-start windows weighed as the batch's prioritised windows on "
+        "average instead of 1 (`replay_buffer_kwargs=dict(episode_start_fraction=0.25, episode_start_weight="
+        '"mean")`), so that a quarter of the batch is a quarter of its weight; previous action through '
+        "`PrevActionWrapper`",
+        replay_buffer_kwargs={"episode_start_fraction": 0.25, "episode_start_weight": "mean"},
+    ),
+    ADRQN_SEQ32_STARTS_G64.variant(
+        "adrqn_seq32_starts_g64_mean",
+        "`adrqn_seq32_starts_g64` with the episode-start windows weighed as the batch's prioritised windows on "
+        "average instead of 1 (`replay_buffer_kwargs=dict(episode_start_fraction=0.5, episode_start_weight="
+        '"mean")`), so that half the batch is half its weight; previous action through `PrevActionWrapper`',
+        replay_buffer_kwargs={"episode_start_fraction": 0.5, "episode_start_weight": "mean"},
+    ),
+    ADRQN_SEQ32_STARTS_G64.variant(
+        "adrqn_seq32_auto_g64",
+        "`adrqn_seq32_starts_g64` with the episode-start share chosen by episode length "
+        '(`replay_buffer_kwargs=dict(episode_start_fraction="auto")`: the share of stored steps within the first '
+        "32 steps of their episode, at most half), previous action through `PrevActionWrapper`",
+        replay_buffer_kwargs={"episode_start_fraction": "auto"},
+    ),
 )
 ALGOS: dict[str, Algo] = {
     algo.name: _uniform(_one_step(algo))

@@ -1,3 +1,4 @@
+import csv
 import inspect
 import json
 import zipfile
@@ -411,6 +412,28 @@ def test_episode_start_fraction_reaches_the_buffer_and_a_loaded_buffer_samples_a
     assert per.replay_buffer.episode_start_fraction == 0.5
     per.learn(300)
     assert per._n_updates > 0
+    # "auto" (the share of stored steps in first windows) through the model, its save and a loaded buffer.
+    auto = ADRQN(
+        "MlpLstmPolicy",
+        env,
+        policy_kwargs=SMALL,
+        sequence_length=8,
+        seed=0,
+        **dict(FAST, replay_buffer_kwargs=dict(episode_start_fraction="auto")),
+    )
+    auto.set_logger(configure(str(tmp_path / "log"), ["csv"]))
+    auto.learn(300)
+    with open(tmp_path / "log" / "progress.csv") as file:
+        rows = list(csv.DictReader(file))
+    logged = [float(row["train/episode_start_fraction"]) for row in rows if row.get("train/episode_start_fraction")]
+    assert logged and all(0 < share <= 0.5 for share in logged)  # the share each phase used
+    assert auto.replay_buffer.episode_start_fraction == "auto" and 0 < auto.replay_buffer.current_start_fraction() <= 0.5
+    auto.save(tmp_path / "auto.zip")
+    again = ADRQN.load(tmp_path / "auto.zip", env=env)
+    again.load_replay_buffer(tmp_path / "buffer")
+    assert again.replay_buffer.episode_start_fraction == "auto"
+    with pytest.raises(ValueError, match="episode_start_fraction must be a number in \\[0, 1\\] or 'auto'"):
+        ADRQN("MlpLstmPolicy", env, replay_buffer_kwargs=dict(episode_start_fraction="half"))
 
 
 def test_burn_in_training():

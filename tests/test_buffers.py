@@ -313,6 +313,47 @@ def test_episode_start_fraction_draws_windows_from_episode_starts(n_envs, size, 
     assert {tuple(o) for o in first[:1000, :2]} == {tuple(o) for o in buffer.observations[t, env, :2]}
 
 
+@pytest.mark.parametrize("n_envs,size,steps", [(1, 400, 300), (3, 600, 150), (2, 60, 500)])  # the last one wraps
+def test_auto_episode_start_fraction_is_the_share_of_steps_in_first_windows(n_envs, size, steps):
+    # "auto": the share of stored steps within the first sequence_length steps of their episode (counted from the
+    # oldest stored step for an episode whose beginning is overwritten), capped at one half; it sets the batch's
+    # number of episode-start windows.
+    from sb3_adrqn.common.buffers import AUTO_START_FRACTION_CAP
+
+    rng = np.random.default_rng(7)
+    space = spaces.Discrete(N_ACTIONS)
+    buffer = RecurrentSequenceReplayBuffer(
+        size, OBS_SPACE, space, "cpu", n_envs, sequence_length=3, episode_start_fraction="auto"
+    )
+    assert buffer.current_start_fraction() == 0.0  # nothing stored
+    fill(buffer, n_envs, steps, rng, max_len=40)
+    per_env = buffer.buffer_size
+    order = [(buffer.pos + 1 + k) % per_env for k in range(per_env - 1)] if buffer.full else list(range(buffer.pos))
+    inside = []
+    for env in range(n_envs):
+        first_step = buffer.observations[order[0], env, 2]  # the oldest stored step's place in its episode
+        for k, t in enumerate(order):
+            step = buffer.observations[t, env, 2]
+            if step < first_step or (k > 0 and step == 0):
+                first_step = 0  # a new episode began
+            inside.append(step - first_step < 3)
+    expected = min(np.mean(inside), AUTO_START_FRACTION_CAP)
+    assert 0.0 < expected < AUTO_START_FRACTION_CAP  # episodes of up to 40 steps: some, not most, in a first window
+    assert buffer.current_start_fraction() == pytest.approx(expected)
+    np.random.seed(0)
+    first = buffer.sample(200).observations.numpy()[:, 0]
+    n_first = round(expected * 200)
+    assert (first[:n_first, 2] == 0).all()  # that many windows begin an episode
+    # Short episodes: the cap.
+    short = RecurrentSequenceReplayBuffer(
+        size, OBS_SPACE, space, "cpu", n_envs, sequence_length=3, episode_start_fraction="auto"
+    )
+    fill(short, n_envs, steps, rng, max_len=3)
+    assert short.current_start_fraction() == AUTO_START_FRACTION_CAP
+    with pytest.raises(ValueError, match="episode_start_fraction must be a number in \\[0, 1\\] or 'auto', got 'Auto'"):
+        RecurrentSequenceReplayBuffer(200, OBS_SPACE, space, "cpu", 1, episode_start_fraction="Auto")
+
+
 def test_episode_start_fraction_default_and_errors():
     rng = np.random.default_rng(0)
     space = spaces.Discrete(N_ACTIONS)

@@ -169,6 +169,66 @@ def test_episode_start_windows_beside_prioritised_ones():
     assert long.sample(8).weights.shape == (8,)
 
 
+def test_episode_start_weight_mean_weighs_the_start_windows_as_the_prioritised_ones_on_average():
+    # episode_start_weight="mean": each episode-start window weighs the batch's mean prioritised weight, so that the
+    # two parts of a batch weigh in proportion to their share; how windows are drawn does not change.
+    rng = np.random.default_rng(5)
+    kwargs = dict(sequence_length=5, alpha=1.0, episode_start_fraction=0.5)
+    buffers = {
+        weight: PrioritizedSequenceReplayBuffer(
+            100, OBS_SPACE, spaces.Discrete(N_ACTIONS), "cpu", 2, episode_start_weight=weight, **kwargs
+        )
+        for weight in ("one", "mean")
+    }
+    priorities = rng.random(80) * 10
+    for buffer in buffers.values():
+        fill(buffer, 2, 40, np.random.default_rng(6), max_len=12)
+        buffer.update_priorities(np.arange(80), priorities)
+    for _ in range(20):
+        seed = int(rng.integers(1 << 30))
+        samples = {}
+        for weight, buffer in buffers.items():
+            np.random.seed(seed)
+            samples[weight] = buffer.sample(16, beta=0.8)
+        np.testing.assert_array_equal(samples["one"].indices, samples["mean"].indices)  # the same windows
+        one, mean = samples["one"].weights.numpy(), samples["mean"].weights.numpy()
+        np.testing.assert_array_equal(one[:8], 1.0)
+        np.testing.assert_array_equal(mean[8:], one[8:])  # the prioritised windows' weights are unchanged
+        np.testing.assert_allclose(mean[:8], one[8:].mean(), rtol=1e-6)
+        assert mean[:8].sum() == pytest.approx(mean[8:].sum(), rel=1e-5)  # half the batch, half its weight
+    with pytest.raises(ValueError, match=r"episode_start_weight must be one of \('one', 'mean'\), got 'Mean'"):
+        PrioritizedSequenceReplayBuffer(100, OBS_SPACE, spaces.Discrete(N_ACTIONS), "cpu", 1, episode_start_weight="Mean")
+
+
+def test_episode_start_weight_reaches_the_buffer_survives_loading_and_needs_prioritised_replay(tmp_path):
+    env = make_flicker_env("CartPole-v1", seed=0)
+    kwargs = dict(FAST, policy_kwargs=SMALL, sequence_length=8, prioritized=True, seed=0)
+    starts = dict(episode_start_fraction=0.5, episode_start_weight="mean")
+    model = ADRQN("MlpLstmPolicy", env, replay_buffer_kwargs=starts, **kwargs)
+    assert model.replay_buffer.episode_start_weight == "mean"
+    model.learn(300)
+    batch = model.replay_buffer.sample(8, beta=1.0)
+    np.testing.assert_allclose(batch.weights[:4].numpy(), batch.weights[4:].numpy().mean(), rtol=1e-6)
+    model.save(tmp_path / "model.zip")
+    model.save_replay_buffer(tmp_path / "buffer")
+    loaded = ADRQN.load(tmp_path / "model.zip", env=env)
+    loaded.load_replay_buffer(tmp_path / "buffer")
+    assert loaded.replay_buffer.episode_start_weight == "mean"
+    # How windows are weighed is the loading model's setting, not the file's: the default weighs them 1.
+    default = ADRQN("MlpLstmPolicy", env, replay_buffer_kwargs=dict(episode_start_fraction=0.5), **kwargs)
+    default.load_replay_buffer(tmp_path / "buffer")
+    assert default.replay_buffer.episode_start_weight == "one"
+    # A buffer file written before the setting existed (no such attribute) loads with the model's.
+    del vars(model.replay_buffer)["episode_start_weight"]
+    model.save_replay_buffer(tmp_path / "old")
+    loaded.load_replay_buffer(tmp_path / "old")
+    assert loaded.replay_buffer.episode_start_weight == "mean"
+    with pytest.raises(ValueError, match=r"episode_start_weight'\] weighs .* needs prioritized=True"):
+        ADRQN("MlpLstmPolicy", env, replay_buffer_kwargs=starts, **dict(kwargs, prioritized=False))
+    with pytest.raises(ValueError, match="episode_start_weight must be one of"):
+        ADRQN("MlpLstmPolicy", env, replay_buffer_kwargs=dict(episode_start_weight="median"), **kwargs)
+
+
 def test_sequence_priorities_by_hand():
     td = th.tensor([[1.0, -3.0, 2.0, 100.0], [0.5, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0]])
     mask = th.tensor([[1.0, 1.0, 1.0, 0.0], [1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0]])  # padding is ignored

@@ -43,6 +43,8 @@ from sb3_adrqn.common.atomic import atomic_write
 from sb3_adrqn.common.buffers import (
     PrioritizedSequenceReplayBuffer,
     RecurrentSequenceReplayBuffer,
+    check_episode_start_fraction,
+    check_episode_start_weight,
     upgrade_saved_attributes,
 )
 from sb3_adrqn.common.interrupts import deferred_sigint, handling_sigint
@@ -169,7 +171,9 @@ class ADRQN(DQN):
     :param replay_buffer_kwargs: Keyword arguments to pass to the replay buffer on creation, e.g.
         ``dict(episode_start_fraction=0.5)``: half of each batch from windows that begin at an episode's first step
         (:class:`~sb3_adrqn.common.buffers.RecurrentSequenceReplayBuffer`; with a ``sequence_length`` as long as the
-        episodes, whole episodes, for cues older than any window from a random start). A buffer loaded with
+        episodes, whole episodes, for cues older than any window from a random start); with prioritised replay,
+        ``episode_start_weight="mean"`` weighs those windows as the batch's prioritised ones on average instead of 1
+        (:class:`~sb3_adrqn.common.buffers.PrioritizedSequenceReplayBuffer`). A buffer loaded with
         ``load_replay_buffer`` samples as the loading model's ``replay_buffer_kwargs`` say.
     :param optimize_memory_usage: Accepted for SB3 compatibility and a no-op: the replay buffer always stores each
         observation once (the memory of SB3's optimized buffer), so the model keeps ``optimize_memory_usage=False``.
@@ -423,6 +427,11 @@ class ADRQN(DQN):
                     if self.prioritized
                     else "(pass prioritized=True, or leave replay_buffer_class out for uniform replay)"
                 )
+            )
+        if "episode_start_weight" in self.replay_buffer_kwargs and not self.prioritized:
+            raise ValueError(
+                "replay_buffer_kwargs['episode_start_weight'] weighs the episode-start windows against prioritised "
+                "ones: it needs prioritized=True (with uniform replay every window weighs 1)"
             )
         if self.prioritized:
             if self.replay_buffer_kwargs.get("alpha", self.priority_alpha) != self.priority_alpha:
@@ -880,7 +889,13 @@ class ADRQN(DQN):
     def _sample_as_configured(self) -> None:
         """A loaded buffer samples as this model's ``replay_buffer_kwargs`` say (how windows are drawn is not data)."""
         buffer = cast(RecurrentSequenceReplayBuffer, self.replay_buffer)
-        buffer.episode_start_fraction = float(self.replay_buffer_kwargs.get("episode_start_fraction", 0.0))
+        buffer.episode_start_fraction = check_episode_start_fraction(
+            self.replay_buffer_kwargs.get("episode_start_fraction", 0.0)
+        )
+        if isinstance(buffer, PrioritizedSequenceReplayBuffer):
+            buffer.episode_start_weight = check_episode_start_weight(
+                self.replay_buffer_kwargs.get("episode_start_weight", "one")
+            )
 
     # -- learning ------------------------------------------------------------------------------------------------
     def train(self, gradient_steps: int, batch_size: int = 32) -> None:
@@ -974,6 +989,9 @@ class ADRQN(DQN):
 
     def _record_train_stats(self, losses: list[th.Tensor], q_means: list[th.Tensor]) -> None:
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        buffer = cast(RecurrentSequenceReplayBuffer, self.replay_buffer)
+        if buffer.episode_start_fraction == "auto":  # the share it chose for this phase's last batch
+            self.logger.record("train/episode_start_fraction", buffer.current_start_fraction())
         if losses:
             # One host sync per call, not per gradient step.
             stats = th.stack([th.stack(losses).mean(), th.stack(q_means).mean()]).cpu().numpy()

@@ -69,7 +69,10 @@ class RecurrentSequenceReplayBuffer(ReplayBuffer):
         step of a stored episode, drawn uniformly among the stored episode starts; the rest are drawn as above. 0 by
         default (every window uniform). With ``sequence_length`` as long as the episodes, those windows are whole
         episodes from the state the agent acts from (Hausknecht & Stone's "bootstrapped sequential updates"), the
-        only windows that hold an early cue together with the late step that needs it.
+        only windows that hold an early cue together with the late step that needs it. ``"auto"``: at each sample,
+        the share of the stored steps that lie within the first ``sequence_length`` steps of their episode (the
+        steps a window from the episode's start trains), at most :data:`AUTO_START_FRACTION_CAP`: large where
+        episodes are short, small where they are long (:meth:`current_start_fraction`).
     """
 
     observations: ObsArray  # type: ignore[assignment]  # SB3's ReplayBuffer declares an array; Dict spaces store a dict
@@ -86,7 +89,7 @@ class RecurrentSequenceReplayBuffer(ReplayBuffer):
         sequence_length: int = 10,
         stored_state: bool = False,
         burn_in: int = 0,
-        episode_start_fraction: float = 0.0,
+        episode_start_fraction: float | str = 0.0,
     ) -> None:
         # ReplayBuffer.__init__ would allocate a second copy of the observations (next_observations) and does
         # not support Dict spaces: set up the common fields from BaseBuffer and allocate our own storage.
@@ -111,11 +114,9 @@ class RecurrentSequenceReplayBuffer(ReplayBuffer):
                 f"but buffer_size // n_envs = {buffer_size} // {n_envs} = {buffer_size // n_envs}; "
                 f"use buffer_size >= {(window + 1) * n_envs}"
             )
-        if not 0.0 <= episode_start_fraction <= 1.0:
-            raise ValueError(f"episode_start_fraction must be in [0, 1], got {episode_start_fraction}")
         self.sequence_length = sequence_length
         self.burn_in = burn_in
-        self.episode_start_fraction = float(episode_start_fraction)
+        self.episode_start_fraction = check_episode_start_fraction(episode_start_fraction)
         self.optimize_memory_usage = optimize_memory_usage
         self.handle_timeout_termination = handle_timeout_termination
 
@@ -363,11 +364,30 @@ class RecurrentSequenceReplayBuffer(ReplayBuffer):
         that begin at an episode start, drawn uniformly (with replacement) among the stored ones; none while no
         episode start is stored yet (one long running episode), so that every window is drawn as usual.
         """
-        n_first = round(self.episode_start_fraction * batch_size)
+        n_first = round(self.current_start_fraction() * batch_size)
         firsts = self.episode_start_indices() if n_first > 0 else np.zeros(0, dtype=np.int64)
         if firsts.size == 0:
             return firsts
         return firsts[np.random.randint(0, firsts.size, size=n_first)]
+
+    def current_start_fraction(self) -> float:
+        """
+        The fraction of the next batch drawn from episode starts: ``episode_start_fraction``, or with ``"auto"`` the
+        share of the stored steps that lie within the first ``sequence_length`` steps of their episode, at most
+        :data:`AUTO_START_FRACTION_CAP` (0 while nothing is stored).
+        """
+        if self.episode_start_fraction != "auto":
+            return float(self.episode_start_fraction)
+        n_stored = self.buffer_size - 1 if self.full else self.pos
+        if n_stored == 0:
+            return 0.0
+        # Stored steps from the oldest on (the write head left out); the oldest counts as an episode's first step.
+        order = (self.pos + 1 + np.arange(n_stored)) % self.buffer_size if self.full else np.arange(n_stored)
+        began = np.roll(self.dones, 1, axis=0)[order] > 0
+        began[0] = True
+        time = np.arange(n_stored)[:, None]
+        position = time - np.maximum.accumulate(np.where(began, time, 0), axis=0)  # steps since the episode began
+        return min(float(np.mean(position < self.sequence_length)), AUTO_START_FRACTION_CAP)
 
     def episode_start_indices(self) -> np.ndarray:
         """
@@ -496,6 +516,43 @@ def upgrade_saved_attributes(attributes: dict[str, Any], burn_in: int) -> None:
     attributes.setdefault("episode_start_fraction", 0.0)  # buffers saved before it existed sampled uniformly
 
 
+#: The largest fraction of a batch that ``episode_start_fraction="auto"`` draws from episode starts (the T-maze
+#: recipe's half).
+AUTO_START_FRACTION_CAP = 0.5
+
+
+def check_episode_start_fraction(value: Any) -> float | str:
+    """
+    ``value`` as a float in ``[0, 1]``, or ``"auto"``; else a ``ValueError`` that names the problem.
+
+    :param value: A given ``episode_start_fraction``.
+    :return: The float, or ``"auto"``.
+    """
+    if isinstance(value, str):
+        if value != "auto":
+            raise ValueError(f"episode_start_fraction must be a number in [0, 1] or 'auto', got {value!r}")
+        return value
+    if not 0.0 <= value <= 1.0:
+        raise ValueError(f"episode_start_fraction must be in [0, 1] (or 'auto'), got {value}")
+    return float(value)
+
+
+#: The values of :class:`PrioritizedSequenceReplayBuffer`'s ``episode_start_weight``.
+EPISODE_START_WEIGHTS = ("one", "mean")
+
+
+def check_episode_start_weight(value: Any) -> str:
+    """
+    ``value`` if it is one of :data:`EPISODE_START_WEIGHTS`, else a ``ValueError`` that names them.
+
+    :param value: A given ``episode_start_weight``.
+    :return: ``value``.
+    """
+    if value not in EPISODE_START_WEIGHTS:
+        raise ValueError(f"episode_start_weight must be one of {EPISODE_START_WEIGHTS}, got {value!r}")
+    return str(value)
+
+
 def _get(obs: Any, key: str | None) -> Any:
     return obs if key is None else obs[key]
 
@@ -512,7 +569,10 @@ class PrioritizedSequenceReplayBuffer(RecurrentSequenceReplayBuffer):
     With ``episode_start_fraction = f > 0`` the first ``round(f·B)`` windows of each batch begin at a stored episode
     start, drawn uniformly among them as in :class:`RecurrentSequenceReplayBuffer`, and the rest by priority. The
     episode-start windows are a deliberate shift of the training distribution (uniform replay leaves it uncorrected
-    too): their importance-sampling weight is 1, the largest a prioritised window gets; their priorities are given
+    too); their importance-sampling weight is set by ``episode_start_weight``: ``"one"`` (the default) gives them 1,
+    the largest a prioritised window gets, so at β near 1 they carry more of the batch's weight than their share
+    (docs/results.md measures 0.75 of it at half the batch); ``"mean"`` gives them the mean weight of the batch's
+    prioritised windows, so that each part of the batch weighs in proportion to its share. Their priorities are given
     back like every other window's.
 
     Everything else (windows, masks, terminal observations, stored states) is as in
@@ -520,10 +580,14 @@ class PrioritizedSequenceReplayBuffer(RecurrentSequenceReplayBuffer):
 
     :param alpha: Priority exponent ``α`` (0: uniform sampling; 0.6 in PER, 0.9 in R2D2).
     :param eps: Added to every priority, so that no stored window becomes impossible to sample.
+    :param episode_start_weight: The importance-sampling weight of the episode-start windows: ``"one"`` or
+        ``"mean"`` (the batch's mean prioritised weight), see above.
     :param kwargs: The arguments of :class:`RecurrentSequenceReplayBuffer`.
     """
 
-    def __init__(self, *args: Any, alpha: float = 0.6, eps: float = 1e-6, **kwargs: Any) -> None:
+    def __init__(
+        self, *args: Any, alpha: float = 0.6, eps: float = 1e-6, episode_start_weight: str = "one", **kwargs: Any
+    ) -> None:
         super().__init__(*args, **kwargs)
         if not alpha >= 0:
             raise ValueError(f"alpha (the priority exponent) must be >= 0, got {alpha}")
@@ -531,6 +595,7 @@ class PrioritizedSequenceReplayBuffer(RecurrentSequenceReplayBuffer):
             raise ValueError(f"eps must be > 0, got {eps}")
         self.alpha = float(alpha)
         self.eps = float(eps)
+        self.episode_start_weight = check_episode_start_weight(episode_start_weight)
         self.max_priority = 1.0
         self.priorities = SumTree(self.buffer_size * self.n_envs)
 
@@ -564,6 +629,8 @@ class PrioritizedSequenceReplayBuffer(RecurrentSequenceReplayBuffer):
         if firsts.size < batch_size:
             probs = self.priorities[indices[firsts.size :]]
             weights[firsts.size :] = (probs.min() / probs) ** beta  # (N P_i)^-β / max_j (N P_j)^-β over the batch
+            if self.episode_start_weight == "mean":
+                weights[: firsts.size] = weights[firsts.size :].mean()
         starts, env_indices = np.divmod(indices, self.n_envs)
         samples = self._get_windows(starts, env_indices, env)
         return samples._replace(weights=self.to_torch(weights.astype(np.float32)), indices=indices)
