@@ -398,9 +398,12 @@ def test_every_sb3_adrqn_entry_builds_with_its_settings():
         for key in ("sequence_length", "gradient_steps", "batch_size", "n_steps", "prioritized", "stored_state"):
             if key in algo.kwargs:
                 assert getattr(model, key) == algo.kwargs[key], (name, key)
-        fraction = algo.kwargs.get("replay_buffer_kwargs", {}).get("episode_start_fraction")
+        buffer_kwargs = algo.kwargs.get("replay_buffer_kwargs", {})
+        fraction = buffer_kwargs.get("episode_start_fraction")
         if fraction is not None:
             assert model.replay_buffer.episode_start_fraction == fraction, name
+        if "episode_start_weight" in buffer_kwargs:
+            assert model.replay_buffer.episode_start_weight == buffer_kwargs["episode_start_weight"], name
 
 
 def test_learning_rate_strings_are_zoo_schedules():
