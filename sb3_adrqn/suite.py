@@ -840,6 +840,21 @@ SINCE_PRIORITIZED: tuple[Algo, ...] = (
         "32 steps of their episode, at most half), previous action through `PrevActionWrapper`",
         replay_buffer_kwargs={"episode_start_fraction": "auto"},
     ),
+    ADRQN_DEFAULTS.variant(
+        "adrqn_long_starts12",
+        "sb3_adrqn `ADRQN`, library defaults (10-step prioritised windows, 128 updates per phase) with an eighth of "
+        "each batch from episode starts as 32-step windows of their own (`replay_buffer_kwargs=dict("
+        "episode_start_fraction=0.125, episode_start_length=32)`: 56 windows of 10 steps and 8 of 32), previous "
+        "action through `PrevActionWrapper`",
+        replay_buffer_kwargs={"episode_start_fraction": 0.125, "episode_start_length": 32},
+    ),
+    ADRQN_DEFAULTS.variant(
+        "adrqn_long_starts25",
+        "`adrqn_long_starts12` with a quarter of each batch from episode starts (`replay_buffer_kwargs=dict("
+        "episode_start_fraction=0.25, episode_start_length=32)`: 48 windows of 10 steps and 16 of 32), previous "
+        "action through `PrevActionWrapper`",
+        replay_buffer_kwargs={"episode_start_fraction": 0.25, "episode_start_length": 32},
+    ),
 )
 ALGOS: dict[str, Algo] = {
     algo.name: _uniform(_one_step(algo))
@@ -1994,6 +2009,7 @@ PALETTE_GROUPS: tuple[tuple[str, int, LineStyle], ...] = (
     ("Dark2", 8, (0, (3, 1, 1, 1, 1, 1))),  # dash-dot-dot
     ("Set1", 9, (0, (5, 1))),  # densely dashed
     ("Set2", 8, (0, (1, 3))),  # loosely dotted
+    ("Accent", 7, (0, (3, 1, 1, 1))),  # densely dash-dotted; not its grey, Dark2's last
 )
 
 
@@ -2011,8 +2027,8 @@ def algo_color(algo: str) -> tuple[float, float, float, float]:
     """
     The colour of ``algo`` in every figure: its place in :data:`ALGOS` picks one of matplotlib's ten strong ``tab20``
     colours, then of ``tab20b`` and of ``tab20c``'s three darker shades, then of nine of ``tab20``'s ten light shades
-    (not its light cyan), then of ``Dark2``, ``Set1`` and ``Set2`` (:data:`PALETTE_GROUPS`), so that up to 79 algorithms
-    never share a colour (``tab10`` has ten: the later algorithms used to share its last one).
+    (not its light cyan), then of ``Dark2``, ``Set1``, ``Set2`` and ``Accent`` (:data:`PALETTE_GROUPS`), so that up to
+    86 algorithms never share a colour (``tab10`` has ten: the later algorithms used to share its last one).
     Colours of different groups can come close (``tab20c``'s first blue is nearly ``tab20``'s); :func:`algo_linestyle`
     tells them apart.
     """
@@ -2027,6 +2043,8 @@ def algo_color(algo: str) -> tuple[float, float, float, float]:
         colour = plt.cm.Set1(place)
     elif group == 6:
         colour = plt.cm.Set2(place)
+    elif group == 7:
+        colour = plt.cm.Accent(place)
     else:  # five hues of four shades each: neighbours in ALGOS step through the hues first
         colour = (plt.cm.tab20b if group == 1 else plt.cm.tab20c)(4 * (place % 5) + place // 5)
     red, green, blue, alpha = colour
@@ -2036,8 +2054,8 @@ def algo_color(algo: str) -> tuple[float, float, float, float]:
 def algo_linestyle(algo: str) -> LineStyle:
     """
     The line style of ``algo``'s learning curves, one per colour group of :func:`algo_color` (:data:`PALETTE_GROUPS`):
-    solid, dashed, dash-dot, dotted, dash-dot-dot, densely dashed, loosely dotted, so that two curves whose colours
-    come close still look apart.
+    solid, dashed, dash-dot, dotted, dash-dot-dot, densely dashed, loosely dotted, densely dash-dotted, so that two
+    curves whose colours come close still look apart.
     """
     return PALETTE_GROUPS[_palette_slot(algo)[0]][2]
 

@@ -354,6 +354,96 @@ def test_auto_episode_start_fraction_is_the_share_of_steps_in_first_windows(n_en
         RecurrentSequenceReplayBuffer(200, OBS_SPACE, space, "cpu", 1, episode_start_fraction="Auto")
 
 
+@pytest.mark.parametrize("prioritized", [False, True])
+@pytest.mark.parametrize("n_envs,size,steps,burn_in", [(1, 400, 300, 0), (3, 600, 150, 2), (2, 80, 500, 0)])  # wraps
+def test_episode_start_length_gives_the_start_windows_a_batch_of_their_own(n_envs, size, steps, burn_in, prioritized):
+    # episode_start_length: the episode-start windows (a quarter of the batch here) come as a batch of their own,
+    # 16 trained steps from the episode's first step without burn-in; the others stay 4-step windows (with their
+    # burn-in). Each part holds whole windows of one episode, cut at the episode end or the write head.
+    from sb3_adrqn.common.buffers import PrioritizedSequenceReplayBuffer
+
+    rng = np.random.default_rng(11)
+    np.random.seed(11)
+    kwargs = dict(sequence_length=4, burn_in=burn_in, episode_start_fraction=0.25, episode_start_length=16)
+    buffer_class = PrioritizedSequenceReplayBuffer if prioritized else RecurrentSequenceReplayBuffer
+    buffer = buffer_class(size, OBS_SPACE, spaces.Discrete(N_ACTIONS), "cpu", n_envs, **kwargs)
+    assert buffer.start_window_length == 16
+    heads = fill(buffer, n_envs, steps, rng, max_len=30)
+    samples = buffer.sample(400, **({"beta": 0.5} if prioritized else {}))
+    main, first = samples.parts()
+    assert first is samples.episode_starts and first.episode_starts is None
+    assert main.actions.shape == (300, 4) and first.actions.shape == (100, 16)
+    assert first.burn_in_observations is None and first.burn_in_lengths is None
+    check_windows(main, 4, heads)
+    check_windows(first, 16, heads)
+    assert (first.observations.numpy()[:, 0, 2] == 0).all()  # every one begins its episode
+    assert (first.mask.sum(dim=1) > 4).any()  # and some reach beyond the other windows' length
+    if burn_in:
+        check_burn_in(main, burn_in, 4, heads, buffer)
+    assert main.weights.shape == (300,) and first.weights.shape == (100,)
+    if prioritized:  # each part's indices are its windows' first steps, for update_priorities
+        for part in (main, first):
+            t, env = np.divmod(part.indices, n_envs)
+            np.testing.assert_array_equal(part.observations[:, 0].numpy(), buffer.observations[t, env])
+        assert set(first.indices) <= set(buffer.episode_start_indices())
+    # The share "auto" draws counts the steps within the episode-start windows' length, not sequence_length.
+    auto = buffer_class(
+        size, OBS_SPACE, spaces.Discrete(N_ACTIONS), "cpu", n_envs, **dict(kwargs, episode_start_fraction="auto")
+    )
+    fill(auto, n_envs, steps, np.random.default_rng(11), max_len=30)
+    position = auto.observations[:, :, 2]
+    stored = np.ones(auto.buffer_size, dtype=bool)
+    stored[auto.pos] = False
+    if auto.full:
+        stored[(auto.pos + 1) % auto.buffer_size] = False  # the oldest, whose episode's beginning is overwritten
+    else:
+        stored[auto.pos :] = False
+    expected = min(np.mean(position[stored] < 16), 0.5)
+    assert auto.current_start_fraction() == pytest.approx(expected, abs=1.5 / stored.sum())
+
+
+def test_episode_start_length_none_or_sequence_length_samples_as_before():
+    # None (the default) and a length equal to sequence_length: one batch, drawn with the same random numbers.
+    space = spaces.Discrete(N_ACTIONS)
+    kwargs = dict(sequence_length=5, episode_start_fraction=0.5)
+    buffers = [
+        RecurrentSequenceReplayBuffer(200, OBS_SPACE, space, "cpu", 2, **kwargs),
+        RecurrentSequenceReplayBuffer(200, OBS_SPACE, space, "cpu", 2, episode_start_length=5, **kwargs),
+    ]
+    batches = []
+    for buffer in buffers:
+        fill(buffer, 2, 150, np.random.default_rng(2))
+        np.random.seed(9)
+        batches.append(buffer.sample(32))
+    assert batches[0].episode_starts is None and batches[1].episode_starts is None
+    for a, b in zip(batches[0], batches[1], strict=True):
+        if isinstance(a, th.Tensor):
+            th.testing.assert_close(a, b)
+    # A batch drawn wholly from episode starts is one batch of the episode-start length.
+    whole = RecurrentSequenceReplayBuffer(
+        200, OBS_SPACE, space, "cpu", 1, sequence_length=5, episode_start_fraction=1.0, episode_start_length=12
+    )
+    heads = fill(whole, 1, 150, np.random.default_rng(3), max_len=20)
+    batch = whole.sample(16)
+    assert batch.episode_starts is None and batch.actions.shape == (16, 12)
+    check_windows(batch, 12, heads)
+
+
+def test_episode_start_length_errors():
+    space = spaces.Discrete(N_ACTIONS)
+    for bad in (0, -3, 2.5, True, "32"):
+        with pytest.raises(ValueError, match="episode_start_length must be an integer >= 1 or None"):
+            RecurrentSequenceReplayBuffer(
+                200, OBS_SPACE, space, "cpu", 1, episode_start_fraction=0.5, episode_start_length=bad
+            )
+    with pytest.raises(ValueError, match="episode_start_length=32 .* but episode_start_fraction is 0"):
+        RecurrentSequenceReplayBuffer(200, OBS_SPACE, space, "cpu", 1, episode_start_length=32)
+    with pytest.raises(
+        ValueError, match=r"episode_start_length=100 .* need 101 slots, .* holds 50 per env; use buffer_size >= 202"
+    ):
+        RecurrentSequenceReplayBuffer(100, OBS_SPACE, space, "cpu", 2, episode_start_fraction=0.5, episode_start_length=100)
+
+
 def test_episode_start_fraction_default_and_errors():
     rng = np.random.default_rng(0)
     space = spaces.Discrete(N_ACTIONS)

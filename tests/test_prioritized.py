@@ -317,3 +317,73 @@ def test_prioritized_argument_errors():
         ADRQN("MlpLstmPolicy", env, prioritized=True, priority_beta=1.5)
     with pytest.raises(ValueError, match="priority_eta"):
         ADRQN("MlpLstmPolicy", env, prioritized=True, priority_eta=float("nan"))
+
+
+def test_long_episode_start_windows_train_beside_the_others_and_get_their_priorities_back(tmp_path):
+    # replay_buffer_kwargs=dict(episode_start_length=...): each update unrolls the two parts of its batch at their own
+    # lengths; the loss is the weighted TD loss over the real steps of both; every window gets its priority back.
+    env = make_flicker_env("CartPole-v1", seed=0)
+    starts = dict(episode_start_fraction=0.5, episode_start_length=12)
+    kwargs = dict(FAST, policy_kwargs=SMALL, sequence_length=4, prioritized=True, seed=0, replay_buffer_kwargs=starts)
+    model = ADRQN("MlpLstmPolicy", env, **kwargs)
+    model.learn(300)
+    assert model._n_updates > 0
+    buffer = model.replay_buffer
+    batch = buffer.sample(8, beta=1.0)
+    main, first = batch.parts()
+    assert main.actions.shape == (4, 4) and first.actions.shape == (4, 12)
+    # One update from this batch, the weights frozen: the loss logged is the by-hand one of the two parts.
+    given = []
+    buffer.sample = lambda *args, **kw: batch
+    buffer.update_priorities = lambda indices, priorities: given.append((indices, priorities))
+    model.learning_rate, model.lr_schedule = 0.0, lambda _: 0.0
+    model.train(1, 8)
+    total, n_real = 0.0, 0.0
+    with th.no_grad():
+        for part in (main, first):
+            online = model.q_net.q_values_batch(part, include_next=False)
+            target = model._td_target(part, online)
+            current = online.gather(2, part.actions.unsqueeze(-1)).squeeze(-1)
+            huber = th.nn.functional.smooth_l1_loss(current, target, reduction="none")
+            total += float((huber * part.mask * part.weights[:, None]).sum())
+            n_real += float(part.mask.sum())
+    assert model.logger.name_to_value["train/loss"] == pytest.approx(total / n_real, rel=1e-5)
+    ((indices, priorities),) = given
+    np.testing.assert_array_equal(indices, np.concatenate([main.indices, first.indices]))
+    assert priorities.shape == (8,) and np.all(priorities >= 0)
+
+
+def test_long_episode_start_windows_with_munchausen_uniform_replay_save_and_load(tmp_path):
+    env = make_flicker_env("CartPole-v1", seed=0)
+    starts = dict(episode_start_fraction=0.5, episode_start_length=12)
+    for extra in (dict(munchausen=True), dict(prioritized=False), dict(burn_in=2)):
+        model = ADRQN(
+            "MlpLstmPolicy",
+            env,
+            **dict(FAST, policy_kwargs=SMALL, sequence_length=4, seed=0, **extra),
+            replay_buffer_kwargs=starts,
+        )
+        model.learn(200)
+        assert model._n_updates > 0 and model.replay_buffer.start_window_length == 12
+    model.save(tmp_path / "model.zip")
+    model.save_replay_buffer(tmp_path / "buffer")
+    loaded = ADRQN.load(tmp_path / "model.zip", env=env)
+    loaded.load_replay_buffer(tmp_path / "buffer")
+    assert loaded.replay_buffer.episode_start_length == 12
+    assert loaded.replay_buffer.sample(8, beta=1.0).episode_starts.actions.shape == (4, 12)
+    # The length is sampling, not data: a model without it samples the same data at sequence_length, and a buffer
+    # file written before the setting existed loads with the model's.
+    plain = ADRQN(
+        "MlpLstmPolicy",
+        env,
+        **dict(FAST, policy_kwargs=SMALL, sequence_length=4, burn_in=2),
+        replay_buffer_kwargs=dict(episode_start_fraction=0.5),
+    )
+    plain.load_replay_buffer(tmp_path / "buffer")
+    assert plain.replay_buffer.episode_start_length is None and plain.replay_buffer.sample(8).episode_starts is None
+    del vars(model.replay_buffer)["episode_start_length"]
+    model.save_replay_buffer(tmp_path / "old")
+    loaded.load_replay_buffer(tmp_path / "old")
+    assert loaded.replay_buffer.episode_start_length == 12
+    with pytest.raises(ValueError, match="episode_start_fraction is 0"):
+        ADRQN("MlpLstmPolicy", env, **dict(FAST, policy_kwargs=SMALL), replay_buffer_kwargs=dict(episode_start_length=12))

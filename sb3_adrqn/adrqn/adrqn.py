@@ -44,6 +44,7 @@ from sb3_adrqn.common.buffers import (
     PrioritizedSequenceReplayBuffer,
     RecurrentSequenceReplayBuffer,
     check_episode_start_fraction,
+    check_episode_start_length,
     check_episode_start_weight,
     upgrade_saved_attributes,
 )
@@ -892,6 +893,12 @@ class ADRQN(DQN):
         buffer.episode_start_fraction = check_episode_start_fraction(
             self.replay_buffer_kwargs.get("episode_start_fraction", 0.0)
         )
+        buffer.episode_start_length = check_episode_start_length(
+            self.replay_buffer_kwargs.get("episode_start_length"),
+            buffer.episode_start_fraction,
+            buffer.buffer_size,
+            buffer.n_envs,
+        )
         if isinstance(buffer, PrioritizedSequenceReplayBuffer):
             buffer.episode_start_weight = check_episode_start_weight(
                 self.replay_buffer_kwargs.get("episode_start_weight", "one")
@@ -909,27 +916,44 @@ class ADRQN(DQN):
         losses, q_means = [], []
         for _ in range(gradient_steps):
             batch = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env, **sample_kwargs)
-            # Unroll from the window's start state: the burn-in without gradient, then Q(h_t, ·) for the L trained
-            # steps (and the next observations, from which double Q picks the next actions).
-            online_q = self.q_net.q_values_batch(batch, include_next=self.double_q)
-            with th.no_grad():
-                target_q = self._td_target(batch, online_q)
-            current_q = online_q[:, : self.sequence_length].gather(2, batch.actions.unsqueeze(-1)).squeeze(-1)
+            # One part per window length: the batch, and its longer episode-start windows if it has them apart.
+            windows = batch.parts()
+            parts = [self._part_terms(part) for part in windows]
             # Masked TD loss over the real steps, weighted per window (importance sampling; ones for uniform replay).
-            n_valid = batch.mask.sum().clamp(min=1.0)
-            loss = (self._td_loss(current_q, target_q) * batch.mask * batch.weights[:, None]).sum() / n_valid
+            n_valid = _total([part.mask.sum() for part in windows]).clamp(min=1.0)
+            loss = _total([weighted for weighted, _, _ in parts]) / n_valid
 
             self.policy.optimizer.zero_grad()
             loss.backward()
             th.nn.utils.clip_grad_norm_(trained, self.max_grad_norm)
-            priorities = self._window_priorities(current_q.detach() - target_q, batch.mask)
+            priorities = [
+                self._window_priorities(td_error, part.mask) for (_, td_error, _), part in zip(parts, windows, strict=True)
+            ]
             with deferred_sigint():  # an update is applied whole (weights, priorities, count) or not at all
                 self.policy.optimizer.step()
-                self.replay_buffer.update_priorities(batch.indices, priorities)  # a no-op for uniform replay
+                if len(parts) == 1:  # a no-op for uniform replay
+                    self.replay_buffer.update_priorities(batch.indices, priorities[0])
+                else:
+                    self.replay_buffer.update_priorities(*_joined_priorities(windows, priorities))
                 self._n_updates += 1
             losses.append(loss.detach())
-            q_means.append((current_q.detach() * batch.mask).sum() / n_valid)
+            q_means.append(_total([q_sum for _, _, q_sum in parts]) / n_valid)
         self._record_train_stats(losses, q_means)
+
+    def _part_terms(self, batch: SequenceBatch) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+        """
+        The loss terms of one batch of windows of one length: its weighted TD loss summed over the real steps (with
+        gradient), its TD errors ``[B, L]`` and its sum of the taken actions' Q-values over the real steps (without).
+        """
+        # Unroll from the window's start state: the burn-in without gradient, then Q(h_t, ·) for the L trained
+        # steps (and the next observations, from which double Q picks the next actions).
+        online_q = self.q_net.q_values_batch(batch, include_next=self.double_q)
+        with th.no_grad():
+            target_q = self._td_target(batch, online_q)
+        current_q = online_q[:, : batch.actions.shape[1]].gather(2, batch.actions.unsqueeze(-1)).squeeze(-1)
+        weighted = (self._td_loss(current_q, target_q) * batch.mask * batch.weights[:, None]).sum()
+        detached = current_q.detach()
+        return weighted, detached - target_q, (detached * batch.mask).sum()
 
     def _td_target(self, batch: SequenceBatch, online_q: th.Tensor) -> th.Tensor:
         """
@@ -951,7 +975,7 @@ class ADRQN(DQN):
             values = self._unrescale(target_q)
             log_pi = F.log_softmax(values / self.entropy_tau, dim=2)
             next_q = (log_pi[:, 1:].exp() * (values[:, 1:] - self.entropy_tau * log_pi[:, 1:])).sum(dim=2)
-            taken = log_pi[:, : self.sequence_length].gather(2, batch.actions.unsqueeze(-1)).squeeze(-1)
+            taken = log_pi[:, : batch.actions.shape[1]].gather(2, batch.actions.unsqueeze(-1)).squeeze(-1)
             rewards = rewards + self.munchausen_alpha * self.entropy_tau * taken.clamp(min=-1.0) * batch.mask
         else:
             next_q = self._unrescale(self._next_value(target_q[:, 1:], online_q))
@@ -1167,6 +1191,18 @@ def double_q_value(target_next: th.Tensor, online_q: th.Tensor) -> th.Tensor:
     """
     next_actions = online_q[:, 1:].detach().argmax(dim=2, keepdim=True)
     return th.gather(target_next, dim=2, index=next_actions).squeeze(-1)
+
+
+def _total(terms: list[th.Tensor]) -> th.Tensor:
+    """The sum of one or more scalar tensors (one term: itself, so that a batch of one part computes as before)."""
+    return terms[0] if len(terms) == 1 else th.stack(terms).sum()
+
+
+def _joined_priorities(parts: tuple[SequenceBatch, ...], priorities: list[Any]) -> tuple[np.ndarray | None, Any]:
+    """The indices and priorities of a batch's parts, one after the other (``None``, ``None`` for uniform replay)."""
+    if any(part.indices is None for part in parts) or any(p is None for p in priorities):
+        return None, None
+    return np.concatenate([cast(np.ndarray, part.indices) for part in parts]), np.concatenate(priorities)
 
 
 def _same(x: th.Tensor) -> th.Tensor:

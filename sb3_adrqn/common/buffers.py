@@ -73,6 +73,13 @@ class RecurrentSequenceReplayBuffer(ReplayBuffer):
         the share of the stored steps that lie within the first ``sequence_length`` steps of their episode (the
         steps a window from the episode's start trains), at most :data:`AUTO_START_FRACTION_CAP`: large where
         episodes are short, small where they are long (:meth:`current_start_fraction`).
+    :param episode_start_length: Trained steps of the windows from episode starts, when they should be longer than
+        the others (``None``, the default: ``sequence_length``, one batch). With a length of its own a sample holds
+        two batches, the other windows and the episode-start ones (:attr:`SequenceBatch.episode_starts
+        <sb3_adrqn.common.type_aliases.SequenceBatch.episode_starts>`), each unrolled at its own length: a few long
+        windows can hold an early cue and the late step that needs it while the rest of the batch stays short. The
+        episode-start windows have no burn-in (they begin at the episode's first step). Needs
+        ``episode_start_fraction`` other than 0.
     """
 
     observations: ObsArray  # type: ignore[assignment]  # SB3's ReplayBuffer declares an array; Dict spaces store a dict
@@ -90,6 +97,7 @@ class RecurrentSequenceReplayBuffer(ReplayBuffer):
         stored_state: bool = False,
         burn_in: int = 0,
         episode_start_fraction: float | str = 0.0,
+        episode_start_length: int | None = None,
     ) -> None:
         # ReplayBuffer.__init__ would allocate a second copy of the observations (next_observations) and does
         # not support Dict spaces: set up the common fields from BaseBuffer and allocate our own storage.
@@ -117,6 +125,9 @@ class RecurrentSequenceReplayBuffer(ReplayBuffer):
         self.sequence_length = sequence_length
         self.burn_in = burn_in
         self.episode_start_fraction = check_episode_start_fraction(episode_start_fraction)
+        self.episode_start_length = check_episode_start_length(
+            episode_start_length, self.episode_start_fraction, self.buffer_size, n_envs
+        )
         self.optimize_memory_usage = optimize_memory_usage
         self.handle_timeout_termination = handle_timeout_termination
 
@@ -151,6 +162,16 @@ class RecurrentSequenceReplayBuffer(ReplayBuffer):
     def window_length(self) -> int:
         """Steps per window: ``burn_in + sequence_length`` (the next observation of the last step comes on top)."""
         return self.burn_in + self.sequence_length
+
+    @property
+    def start_window_length(self) -> int:
+        """Trained steps of the windows from episode starts: ``episode_start_length``, or ``sequence_length``."""
+        return self.sequence_length if self.episode_start_length is None else self.episode_start_length
+
+    def _separate_starts(self, n_first: int, batch_size: int) -> bool:
+        """Whether the ``n_first`` episode-start windows of a batch of ``batch_size`` are a batch of their own (they
+        have a length of their own, and some other windows are drawn beside them)."""
+        return 0 < n_first < batch_size and self.start_window_length != self.sequence_length
 
     # -- helpers -------------------------------------------------------------------------------------------------
     def _keys(self) -> Any:
@@ -356,7 +377,19 @@ class RecurrentSequenceReplayBuffer(ReplayBuffer):
         env_indices = np.random.randint(0, self.n_envs, size=batch_size)
         firsts = self._draw_episode_starts(batch_size)
         starts[: firsts.size], env_indices[: firsts.size] = np.divmod(firsts, self.n_envs)
-        return self._get_windows(starts, env_indices, env)
+        return self._windows_of(starts, env_indices, firsts.size, env)
+
+    def _windows_of(
+        self, starts: np.ndarray, env_indices: np.ndarray, n_first: int, env: VecNormalize | None
+    ) -> SequenceBatch:
+        """The batch of the windows at ``starts`` whose first ``n_first`` are episode starts: one batch, or the others
+        with the episode-start windows as a batch of their own (:meth:`_separate_starts`)."""
+        if n_first == starts.size and self.start_window_length != self.sequence_length:
+            return self._get_windows(starts, env_indices, env, self.start_window_length, 0)
+        if not self._separate_starts(n_first, starts.size):
+            return self._get_windows(starts, env_indices, env)
+        first = self._get_windows(starts[:n_first], env_indices[:n_first], env, self.start_window_length, 0)
+        return self._get_windows(starts[n_first:], env_indices[n_first:], env)._replace(episode_starts=first)
 
     def _draw_episode_starts(self, batch_size: int) -> np.ndarray:
         """
@@ -373,7 +406,7 @@ class RecurrentSequenceReplayBuffer(ReplayBuffer):
     def current_start_fraction(self) -> float:
         """
         The fraction of the next batch drawn from episode starts: ``episode_start_fraction``, or with ``"auto"`` the
-        share of the stored steps that lie within the first ``sequence_length`` steps of their episode, at most
+        share of the stored steps that lie within the first :attr:`start_window_length` steps of their episode, at most
         :data:`AUTO_START_FRACTION_CAP` (0 while nothing is stored).
         """
         if self.episode_start_fraction != "auto":
@@ -387,7 +420,7 @@ class RecurrentSequenceReplayBuffer(ReplayBuffer):
         began[0] = True
         time = np.arange(n_stored)[:, None]
         position = time - np.maximum.accumulate(np.where(began, time, 0), axis=0)  # steps since the episode began
-        return min(float(np.mean(position < self.sequence_length)), AUTO_START_FRACTION_CAP)
+        return min(float(np.mean(position < self.start_window_length)), AUTO_START_FRACTION_CAP)
 
     def episode_start_indices(self) -> np.ndarray:
         """
@@ -413,15 +446,16 @@ class RecurrentSequenceReplayBuffer(ReplayBuffer):
         :param priorities: The new priorities of its windows (``None``: none computed, for uniform replay).
         """
 
-    def _window_mask(self, starts: np.ndarray, env_indices: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _window_mask(
+        self, starts: np.ndarray, env_indices: np.ndarray, length: int, burn_in: int
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """
-        Time indices ``[B, burn_in + sequence_length]`` of the windows whose first trained step is ``starts``, the mask
+        Time indices ``[B, burn_in + length]`` of the windows whose first trained step is ``starts``, the mask
         ``[B, burn_in]`` of their real burn-in steps (those of the same episode before the start: a suffix) and the mask
-        ``[B, sequence_length]`` of their real trained steps (from the start up to the episode end or the write head:
-        a prefix).
+        ``[B, length]`` of their real trained steps (from the start up to the episode end or the write head: a prefix).
         """
-        burn_in, size = self.burn_in, self.buffer_size
-        offsets = np.arange(self.window_length) - burn_in  # relative to the start
+        size = self.buffer_size
+        offsets = np.arange(burn_in + length) - burn_in  # relative to the start
         time_idx = (starts[:, None] + offsets) % size
         env_col = env_indices[:, None]
         trained = offsets[burn_in:]
@@ -440,10 +474,20 @@ class RecurrentSequenceReplayBuffer(ReplayBuffer):
         burn_in_mask = (distance[None, :] <= stored[:, None]) & ~ended_after
         return time_idx, burn_in_mask, mask
 
-    def _get_windows(self, starts: np.ndarray, env_indices: np.ndarray, env: VecNormalize | None = None) -> SequenceBatch:
-        burn_in, length = self.burn_in, self.sequence_length
+    def _get_windows(
+        self,
+        starts: np.ndarray,
+        env_indices: np.ndarray,
+        env: VecNormalize | None = None,
+        length: int | None = None,
+        burn_in: int | None = None,
+    ) -> SequenceBatch:
+        """The windows whose first trained step is ``starts`` (of ``length`` trained steps after ``burn_in`` steps;
+        ``None``: the buffer's ``sequence_length`` and ``burn_in``)."""
+        length = self.sequence_length if length is None else length
+        burn_in = self.burn_in if burn_in is None else burn_in
         batch_size = starts.shape[0]
-        time_idx, burn_in_mask, mask = self._window_mask(starts, env_indices)
+        time_idx, burn_in_mask, mask = self._window_mask(starts, env_indices, length, burn_in)
         steps = time_idx[:, burn_in:]  # the trained steps
         env_col = env_indices[:, None]
         rows = np.arange(batch_size)
@@ -514,6 +558,7 @@ def upgrade_saved_attributes(attributes: dict[str, Any], burn_in: int) -> None:
         attributes["stored_state"] = bool(attributes.pop("store_lstm_states", False))
     attributes.setdefault("burn_in", burn_in)
     attributes.setdefault("episode_start_fraction", 0.0)  # buffers saved before it existed sampled uniformly
+    attributes.setdefault("episode_start_length", None)  # and drew every window at sequence_length
 
 
 #: The largest fraction of a batch that ``episode_start_fraction="auto"`` draws from episode starts (the T-maze
@@ -535,6 +580,35 @@ def check_episode_start_fraction(value: Any) -> float | str:
     if not 0.0 <= value <= 1.0:
         raise ValueError(f"episode_start_fraction must be in [0, 1] (or 'auto'), got {value}")
     return float(value)
+
+
+def check_episode_start_length(
+    value: Any, episode_start_fraction: float | str, buffer_size: int, n_envs: int = 1
+) -> int | None:
+    """
+    ``value`` as an int ``>= 1`` that the buffer can hold with its next observation, or ``None``; else a
+    ``ValueError`` that names the problem (also for a length given without windows from episode starts).
+
+    :param value: A given ``episode_start_length``.
+    :param episode_start_fraction: The buffer's ``episode_start_fraction`` (checked).
+    :param buffer_size: The buffer's slots per env (``buffer_size // n_envs``).
+    :param n_envs: Number of envs (for the message).
+    """
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+        raise ValueError(f"episode_start_length must be an integer >= 1 or None, got {value!r}")
+    if episode_start_fraction == 0:
+        raise ValueError(
+            f"episode_start_length={value} sets the length of the windows from episode starts, but "
+            "episode_start_fraction is 0 (no window is drawn from an episode start): give episode_start_fraction too"
+        )
+    if value + 1 > buffer_size:
+        raise ValueError(
+            f"episode_start_length={value} steps plus the next observation need {value + 1} slots, but the buffer "
+            f"holds {buffer_size} per env; use buffer_size >= {(value + 1) * n_envs}"
+        )
+    return int(value)
 
 
 #: The values of :class:`PrioritizedSequenceReplayBuffer`'s ``episode_start_weight``.
@@ -632,8 +706,16 @@ class PrioritizedSequenceReplayBuffer(RecurrentSequenceReplayBuffer):
             if self.episode_start_weight == "mean":
                 weights[: firsts.size] = weights[firsts.size :].mean()
         starts, env_indices = np.divmod(indices, self.n_envs)
-        samples = self._get_windows(starts, env_indices, env)
-        return samples._replace(weights=self.to_torch(weights.astype(np.float32)), indices=indices)
+        samples = self._windows_of(starts, env_indices, firsts.size, env)
+        if samples.episode_starts is None:
+            return samples._replace(weights=self.to_torch(weights.astype(np.float32)), indices=indices)
+        n_first = firsts.size
+        first = samples.episode_starts._replace(
+            weights=self.to_torch(weights[:n_first].astype(np.float32)), indices=indices[:n_first]
+        )
+        return samples._replace(
+            weights=self.to_torch(weights[n_first:].astype(np.float32)), indices=indices[n_first:], episode_starts=first
+        )
 
     def reset_priorities(self) -> None:
         """Give every stored start the largest priority so far (as new transitions get) and the rest none."""

@@ -1,6 +1,6 @@
 """Named tuples and aliases shared by the buffer, the policy and the algorithm."""
 
-from typing import NamedTuple
+from typing import NamedTuple, Optional
 
 import numpy as np
 import torch as th
@@ -41,6 +41,10 @@ class SequenceBatch(NamedTuple):
     :param weights: The importance-sampling weight of each window, ``[B]``: ones for uniform replay.
     :param indices: With prioritised replay: the flat ``t * n_envs + env`` index of each window's first trained step,
         ``[B]``, to give back to ``update_priorities``; ``None`` for uniform replay.
+    :param episode_starts: The batch's windows from episode starts when they are longer than the others (the
+        buffer's ``episode_start_length``): a batch of their own, ``[B_s, L_s, ...]``, without burn-in (they begin at
+        the episode's first step); ``None`` when every window is in this batch. Its ``indices`` follow this batch's
+        in :meth:`parts` order.
     """
 
     burn_in_observations: th.Tensor | TensorDict | None
@@ -53,6 +57,12 @@ class SequenceBatch(NamedTuple):
     start_states: TorchRNNStates | None
     weights: th.Tensor
     indices: np.ndarray | None
+    # Optional[...]: NamedTuple evaluates its annotations, and the class is not defined yet here.
+    episode_starts: Optional["SequenceBatch"] = None  # noqa: UP045
+
+    def parts(self) -> tuple["SequenceBatch", ...]:
+        """The batches to unroll, each of one window length: this one, then :attr:`episode_starts` if it has them."""
+        return (self,) if self.episode_starts is None else (self, self.episode_starts)
 
 
 #: The name of :class:`SequenceBatch` before it separated the burn-in part (kept for imports).
