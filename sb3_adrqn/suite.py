@@ -855,6 +855,13 @@ SINCE_PRIORITIZED: tuple[Algo, ...] = (
         "action through `PrevActionWrapper`",
         replay_buffer_kwargs={"episode_start_fraction": 0.25, "episode_start_length": 32},
     ),
+    ADRQN_DEFAULTS.variant(
+        "adrqn_long_starts25_mean",
+        "`adrqn_long_starts25` with each episode-start window weighed as one of the 10-step windows "
+        '(`episode_start_weight="mean"`: the batch\'s mean prioritised weight, scaled by 10 / 32), so that a quarter of '
+        "the windows is about a quarter of the batch's weight; previous action through `PrevActionWrapper`",
+        replay_buffer_kwargs={"episode_start_fraction": 0.25, "episode_start_length": 32, "episode_start_weight": "mean"},
+    ),
 )
 ALGOS: dict[str, Algo] = {
     algo.name: _uniform(_one_step(algo))

@@ -387,3 +387,37 @@ def test_long_episode_start_windows_with_munchausen_uniform_replay_save_and_load
     assert loaded.replay_buffer.episode_start_length == 12
     with pytest.raises(ValueError, match="episode_start_fraction is 0"):
         ADRQN("MlpLstmPolicy", env, **dict(FAST, policy_kwargs=SMALL), replay_buffer_kwargs=dict(episode_start_length=12))
+
+
+def test_episode_start_weight_mean_with_longer_start_windows_weighs_each_as_one_of_the_others():
+    # episode_start_weight="mean" with an episode_start_length of their own: the start windows' weight is the batch's
+    # mean prioritised weight scaled by sequence_length / episode_start_length, so that a quarter of the windows is a
+    # quarter of the weight when the windows are whole ("one" keeps 1 per step).
+    rng = np.random.default_rng(8)
+    kwargs = dict(sequence_length=4, alpha=1.0, episode_start_fraction=0.25, episode_start_length=16)
+    buffers = {
+        weight: PrioritizedSequenceReplayBuffer(
+            400, OBS_SPACE, spaces.Discrete(N_ACTIONS), "cpu", 1, episode_start_weight=weight, **kwargs
+        )
+        for weight in ("one", "mean")
+    }
+    priorities = rng.random(400) * 10
+    for buffer in buffers.values():
+        fill(buffer, 1, 399, np.random.default_rng(9), max_len=200)  # long episodes: whole windows
+        buffer.update_priorities(np.arange(400), priorities)
+    whole = 0
+    for _ in range(10):
+        seed = int(rng.integers(1 << 30))
+        samples = {}
+        for weight, buffer in buffers.items():
+            np.random.seed(seed)
+            samples[weight] = buffer.sample(16, beta=0.8)
+        one, mean = samples["one"], samples["mean"]
+        np.testing.assert_array_equal(one.episode_starts.weights.numpy(), 1.0)
+        np.testing.assert_array_equal(mean.weights.numpy(), one.weights.numpy())  # the other windows: unchanged
+        np.testing.assert_allclose(mean.episode_starts.weights.numpy(), one.weights.numpy().mean() * 4 / 16, rtol=1e-6)
+        parts = [(part.mask * part.weights[:, None]).sum() for part in (mean.episode_starts, mean)]
+        if bool((mean.episode_starts.mask.sum(dim=1) == 16).all() and (mean.mask.sum(dim=1) == 4).all()):
+            assert float(parts[0] / (parts[0] + parts[1])) == pytest.approx(0.25, rel=1e-5)
+            whole += 1
+    assert whole > 0

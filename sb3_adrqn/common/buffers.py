@@ -646,8 +646,10 @@ class PrioritizedSequenceReplayBuffer(RecurrentSequenceReplayBuffer):
     too); their importance-sampling weight is set by ``episode_start_weight``: ``"one"`` (the default) gives them 1,
     the largest a prioritised window gets, so at β near 1 they carry more of the batch's weight than their share
     (docs/results.md measures 0.75 of it at half the batch); ``"mean"`` gives them the mean weight of the batch's
-    prioritised windows, so that each part of the batch weighs in proportion to its share. Their priorities are given
-    back like every other window's.
+    prioritised windows, so that each part of the batch weighs in proportion to its share; with an
+    ``episode_start_length`` of their own, scaled by ``sequence_length / episode_start_length``, so that a longer
+    window weighs as one of the others in all (the loss sums over steps). Their priorities are given back like every
+    other window's.
 
     Everything else (windows, masks, terminal observations, stored states) is as in
     :class:`RecurrentSequenceReplayBuffer`.
@@ -705,6 +707,8 @@ class PrioritizedSequenceReplayBuffer(RecurrentSequenceReplayBuffer):
             weights[firsts.size :] = (probs.min() / probs) ** beta  # (N P_i)^-β / max_j (N P_j)^-β over the batch
             if self.episode_start_weight == "mean":
                 weights[: firsts.size] = weights[firsts.size :].mean()
+                if self._separate_starts(firsts.size, batch_size):  # longer windows: each weighs as one of the others
+                    weights[: firsts.size] *= self.sequence_length / self.start_window_length
         starts, env_indices = np.divmod(indices, self.n_envs)
         samples = self._windows_of(starts, env_indices, firsts.size, env)
         if samples.episode_starts is None:
