@@ -18,6 +18,7 @@ import argparse
 import os
 import platform
 import re
+import shlex
 import sys
 import time
 from pathlib import Path
@@ -63,6 +64,7 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=20, help="gradient steps per round")
     parser.add_argument("--reps", type=int, default=6, help="rounds per length")
     parser.add_argument("--no-write", action="store_true", help="print the table without writing docs/benchmarks.md")
+    parser.add_argument("--note", default="", help="a sentence on the conditions (e.g. other load), under the table")
     args = parser.parse_args()
     th.set_num_threads(1)
     models = {}
@@ -99,7 +101,7 @@ def main() -> None:
         )
     print("\n".join(rows))
     if not args.no_write:
-        command = "python benchmarks/window_cost.py " + " ".join(sys.argv[1:])
+        command = "python benchmarks/window_cost.py " + shlex.join(sys.argv[1:])
         section = "\n".join(
             [
                 f"<!-- {SECTION} -->",
@@ -117,6 +119,7 @@ def main() -> None:
                 "",
                 *rows,
                 "",
+                *([args.note, ""] if args.note else []),
                 "What the window buys (memories of up to about `sequence_length + n_steps` steps learnt quickly): "
                 'docs/results.md, "The T-maze solved".',
                 f"<!-- /{SECTION} -->",
