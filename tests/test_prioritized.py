@@ -169,21 +169,26 @@ def test_episode_start_windows_beside_prioritised_ones():
     assert long.sample(8).weights.shape == (8,)
 
 
+def weighed_pair(size, n_envs, steps, max_len, priorities, fill_seed, **kwargs):
+    """Two prioritised buffers, episode_start_weight "one" and "mean", holding the same steps and priorities."""
+    buffers = {
+        weight: PrioritizedSequenceReplayBuffer(
+            size, OBS_SPACE, spaces.Discrete(N_ACTIONS), "cpu", n_envs, episode_start_weight=weight, **kwargs
+        )
+        for weight in ("one", "mean")
+    }
+    for buffer in buffers.values():
+        fill(buffer, n_envs, steps, np.random.default_rng(fill_seed), max_len=max_len)
+        buffer.update_priorities(np.arange(len(priorities)), priorities)
+    return buffers
+
+
 def test_episode_start_weight_mean_weighs_the_start_windows_as_the_prioritised_ones_on_average():
     # episode_start_weight="mean": each episode-start window weighs the batch's mean prioritised weight, so that the
     # two parts of a batch weigh in proportion to their share; how windows are drawn does not change.
     rng = np.random.default_rng(5)
     kwargs = dict(sequence_length=5, alpha=1.0, episode_start_fraction=0.5)
-    buffers = {
-        weight: PrioritizedSequenceReplayBuffer(
-            100, OBS_SPACE, spaces.Discrete(N_ACTIONS), "cpu", 2, episode_start_weight=weight, **kwargs
-        )
-        for weight in ("one", "mean")
-    }
-    priorities = rng.random(80) * 10
-    for buffer in buffers.values():
-        fill(buffer, 2, 40, np.random.default_rng(6), max_len=12)
-        buffer.update_priorities(np.arange(80), priorities)
+    buffers = weighed_pair(100, 2, 40, 12, rng.random(80) * 10, 6, **kwargs)
     for _ in range(20):
         seed = int(rng.integers(1 << 30))
         samples = {}
@@ -395,16 +400,7 @@ def test_episode_start_weight_mean_with_longer_start_windows_weighs_each_as_one_
     # quarter of the weight when the windows are whole ("one" keeps 1 per step).
     rng = np.random.default_rng(8)
     kwargs = dict(sequence_length=4, alpha=1.0, episode_start_fraction=0.25, episode_start_length=16)
-    buffers = {
-        weight: PrioritizedSequenceReplayBuffer(
-            400, OBS_SPACE, spaces.Discrete(N_ACTIONS), "cpu", 1, episode_start_weight=weight, **kwargs
-        )
-        for weight in ("one", "mean")
-    }
-    priorities = rng.random(400) * 10
-    for buffer in buffers.values():
-        fill(buffer, 1, 399, np.random.default_rng(9), max_len=200)  # long episodes: whole windows
-        buffer.update_priorities(np.arange(400), priorities)
+    buffers = weighed_pair(400, 1, 399, 200, rng.random(400) * 10, 9, **kwargs)  # long episodes: whole windows
     whole = 0
     for _ in range(10):
         seed = int(rng.integers(1 << 30))
