@@ -862,6 +862,22 @@ SINCE_PRIORITIZED: tuple[Algo, ...] = (
         "the windows is about a quarter of the batch's weight; previous action through `PrevActionWrapper`",
         replay_buffer_kwargs={"episode_start_fraction": 0.25, "episode_start_length": 32, "episode_start_weight": "mean"},
     ),
+    ADRQN_DEFAULTS.variant(
+        "adrqn_long_starts12_mean",
+        "`adrqn_long_starts12` (an eighth of each batch from episode starts, 32 steps) with each episode-start window "
+        'weighed as one of the 10-step windows (`episode_start_weight="mean"`), previous action through '
+        "`PrevActionWrapper`",
+        replay_buffer_kwargs={"episode_start_fraction": 0.125, "episode_start_length": 32, "episode_start_weight": "mean"},
+    ),
+    ADRQN_DEFAULTS.variant(
+        "adrqn_long_starts_b80_mean",
+        "`adrqn_long_starts25_mean` with the episode-start windows added to the defaults' batch instead of taken from "
+        "it (`batch_size=80, replay_buffer_kwargs=dict(episode_start_fraction=0.2, episode_start_length=32, "
+        'episode_start_weight="mean")`: the defaults\' 64 prioritised windows of 10 steps and 16 of 32 from episode '
+        "starts), previous action through `PrevActionWrapper`",
+        batch_size=80,
+        replay_buffer_kwargs={"episode_start_fraction": 0.2, "episode_start_length": 32, "episode_start_weight": "mean"},
+    ),
 )
 ALGOS: dict[str, Algo] = {
     algo.name: _uniform(_one_step(algo))

@@ -168,10 +168,16 @@ class RecurrentSequenceReplayBuffer(ReplayBuffer):
         """Trained steps of the windows from episode starts: ``episode_start_length``, or ``sequence_length``."""
         return self.sequence_length if self.episode_start_length is None else self.episode_start_length
 
+    @property
+    def _starts_have_own_length(self) -> bool:
+        """Whether the windows from episode starts are drawn with a length of their own (``episode_start_length`` set
+        and other than ``sequence_length``)."""
+        return self.start_window_length != self.sequence_length
+
     def _separate_starts(self, n_first: int, batch_size: int) -> bool:
         """Whether the ``n_first`` episode-start windows of a batch of ``batch_size`` are a batch of their own (they
         have a length of their own, and some other windows are drawn beside them)."""
-        return 0 < n_first < batch_size and self.start_window_length != self.sequence_length
+        return 0 < n_first < batch_size and self._starts_have_own_length
 
     # -- helpers -------------------------------------------------------------------------------------------------
     def _keys(self) -> Any:
@@ -384,7 +390,7 @@ class RecurrentSequenceReplayBuffer(ReplayBuffer):
     ) -> SequenceBatch:
         """The batch of the windows at ``starts`` whose first ``n_first`` are episode starts: one batch, or the others
         with the episode-start windows as a batch of their own (:meth:`_separate_starts`)."""
-        if n_first == starts.size and self.start_window_length != self.sequence_length:
+        if n_first == starts.size and self._starts_have_own_length:
             return self._get_windows(starts, env_indices, env, self.start_window_length, 0)
         if not self._separate_starts(n_first, starts.size):
             return self._get_windows(starts, env_indices, env)
