@@ -878,6 +878,15 @@ SINCE_PRIORITIZED: tuple[Algo, ...] = (
         batch_size=80,
         replay_buffer_kwargs={"episode_start_fraction": 0.2, "episode_start_length": 32, "episode_start_weight": "mean"},
     ),
+    ADRQN_DEFAULTS.variant(
+        "adrqn_starts_b80_mean",
+        "`adrqn_long_starts_b80_mean` with episode-start windows of the defaults' 10 steps (`batch_size=80, "
+        'replay_buffer_kwargs=dict(episode_start_fraction=0.2, episode_start_weight="mean")`: 64 prioritised windows '
+        "and 16 from episode starts, all of 10 steps): whether what the longer start windows cost is their length or "
+        "their place at the episode starts; previous action through `PrevActionWrapper`",
+        batch_size=80,
+        replay_buffer_kwargs={"episode_start_fraction": 0.2, "episode_start_weight": "mean"},
+    ),
 )
 ALGOS: dict[str, Algo] = {
     algo.name: _uniform(_one_step(algo))
