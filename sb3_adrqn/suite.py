@@ -887,6 +887,17 @@ SINCE_PRIORITIZED: tuple[Algo, ...] = (
         batch_size=80,
         replay_buffer_kwargs={"episode_start_fraction": 0.2, "episode_start_weight": "mean"},
     ),
+    ADRQN_DEFAULTS.variant(
+        "adrqn_seq32_g64_munchausen",
+        "`adrqn_seq32_g64` (library defaults with 32-step prioritised windows at half the updates, "
+        "`gradient_steps=64`: a phase costs about what the defaults' does) plus Munchausen targets "
+        "(`munchausen=True`): no windows from episode starts, whose place costs flickering CartPole, as uniform "
+        "32-step windows with Munchausen targets (`adrqn_seq32_munchausen`) learnt the T-maze; previous action "
+        "through `PrevActionWrapper`",
+        sequence_length=32,
+        gradient_steps=64,
+        munchausen=True,
+    ),
 )
 ALGOS: dict[str, Algo] = {
     algo.name: _uniform(_one_step(algo))
