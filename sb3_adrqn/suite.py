@@ -898,6 +898,22 @@ SINCE_PRIORITIZED: tuple[Algo, ...] = (
         gradient_steps=64,
         munchausen=True,
     ),
+    ADRQN_DEFAULTS.variant(
+        "adrqn_long_recent_auto_mean",
+        "`adrqn_long_starts25_mean` (32-step windows from episode starts, taken from the defaults' 64 and weighed "
+        "as one of the 10-step windows) with the share chosen by the episodes the agent plays now (`replay_buffer_kwargs="
+        'dict(episode_start_fraction="auto", auto_start_horizon=5000, auto_start_scale=0.5, episode_start_length=32, '
+        'episode_start_weight="mean")`: half the share of the newest 5k stored steps within the first 32 of their '
+        "episode, at most half the batch), so that short episodes (the T-maze's) get about a quarter and CartPole's "
+        "long ones about a tenth; previous action through `PrevActionWrapper`",
+        replay_buffer_kwargs={
+            "episode_start_fraction": "auto",
+            "auto_start_horizon": 5000,
+            "auto_start_scale": 0.5,
+            "episode_start_length": 32,
+            "episode_start_weight": "mean",
+        },
+    ),
 )
 ALGOS: dict[str, Algo] = {
     algo.name: _uniform(_one_step(algo))
@@ -2053,6 +2069,7 @@ PALETTE_GROUPS: tuple[tuple[str, int, LineStyle], ...] = (
     ("Set1", 9, (0, (5, 1))),  # densely dashed
     ("Set2", 8, (0, (1, 3))),  # loosely dotted
     ("Accent", 7, (0, (3, 1, 1, 1))),  # densely dash-dotted; not its grey, Dark2's last
+    ("Pastel1", 9, (0, (1, 1))),  # densely dotted
 )
 
 
@@ -2070,8 +2087,8 @@ def algo_color(algo: str) -> tuple[float, float, float, float]:
     """
     The colour of ``algo`` in every figure: its place in :data:`ALGOS` picks one of matplotlib's ten strong ``tab20``
     colours, then of ``tab20b`` and of ``tab20c``'s three darker shades, then of nine of ``tab20``'s ten light shades
-    (not its light cyan), then of ``Dark2``, ``Set1``, ``Set2`` and ``Accent`` (:data:`PALETTE_GROUPS`), so that up to
-    86 algorithms never share a colour (``tab10`` has ten: the later algorithms used to share its last one).
+    (not its light cyan), then of ``Dark2``, ``Set1``, ``Set2``, ``Accent`` and ``Pastel1`` (:data:`PALETTE_GROUPS`), so
+    that up to 95 algorithms never share a colour (``tab10`` has ten: the later algorithms used to share its last one).
     Colours of different groups can come close (``tab20c``'s first blue is nearly ``tab20``'s); :func:`algo_linestyle`
     tells them apart.
     """
@@ -2088,6 +2105,8 @@ def algo_color(algo: str) -> tuple[float, float, float, float]:
         colour = plt.cm.Set2(place)
     elif group == 7:
         colour = plt.cm.Accent(place)
+    elif group == 8:
+        colour = plt.cm.Pastel1(place)
     else:  # five hues of four shades each: neighbours in ALGOS step through the hues first
         colour = (plt.cm.tab20b if group == 1 else plt.cm.tab20c)(4 * (place % 5) + place // 5)
     red, green, blue, alpha = colour
@@ -2097,7 +2116,8 @@ def algo_color(algo: str) -> tuple[float, float, float, float]:
 def algo_linestyle(algo: str) -> LineStyle:
     """
     The line style of ``algo``'s learning curves, one per colour group of :func:`algo_color` (:data:`PALETTE_GROUPS`):
-    solid, dashed, dash-dot, dotted, dash-dot-dot, densely dashed, loosely dotted, densely dash-dotted, so that two
+    solid, dashed, dash-dot, dotted, dash-dot-dot, densely dashed, loosely dotted, densely dash-dotted, densely dotted,
+    so that two
     curves whose colours come close still look apart.
     """
     return PALETTE_GROUPS[_palette_slot(algo)[0]][2]

@@ -432,6 +432,25 @@ def test_episode_start_fraction_reaches_the_buffer_and_a_loaded_buffer_samples_a
     again = ADRQN.load(tmp_path / "auto.zip", env=env)
     again.load_replay_buffer(tmp_path / "buffer")
     assert again.replay_buffer.episode_start_fraction == "auto"
+    assert (again.replay_buffer.auto_start_horizon, again.replay_buffer.auto_start_scale) == (None, 1.0)
+    # Its horizon and scale reach the buffer, and a loaded buffer takes the loading model's (how windows are drawn).
+    recent = dict(episode_start_fraction="auto", auto_start_horizon=100, auto_start_scale=0.5)
+    shaped = ADRQN("MlpLstmPolicy", env, policy_kwargs=SMALL, sequence_length=8, **dict(FAST, replay_buffer_kwargs=recent))
+    assert (shaped.replay_buffer.auto_start_horizon, shaped.replay_buffer.auto_start_scale) == (100, 0.5)
+    shaped.load_replay_buffer(tmp_path / "buffer")
+    assert (shaped.replay_buffer.auto_start_horizon, shaped.replay_buffer.auto_start_scale) == (100, 0.5)
+    assert 0 < shaped.replay_buffer.current_start_fraction() <= 0.5
+    again.replay_buffer = shaped.replay_buffer
+    again.save_replay_buffer(tmp_path / "shaped")
+    again.load_replay_buffer(tmp_path / "shaped")  # the file's horizon and scale give way to the model's
+    assert (again.replay_buffer.auto_start_horizon, again.replay_buffer.auto_start_scale) == (None, 1.0)
+    for name in ("auto_start_horizon", "auto_start_scale"):  # a file written before they existed
+        del vars(shaped.replay_buffer)[name]
+    shaped.save_replay_buffer(tmp_path / "older")
+    shaped.load_replay_buffer(tmp_path / "older")
+    assert (shaped.replay_buffer.auto_start_horizon, shaped.replay_buffer.auto_start_scale) == (100, 0.5)
+    with pytest.raises(ValueError, match="auto_start_horizon shapes the share that episode_start_fraction='auto' chooses"):
+        ADRQN("MlpLstmPolicy", env, replay_buffer_kwargs=dict(episode_start_fraction=0.25, auto_start_horizon=100))
     with pytest.raises(ValueError, match="episode_start_fraction must be a number in \\[0, 1\\] or 'auto'"):
         ADRQN("MlpLstmPolicy", env, replay_buffer_kwargs=dict(episode_start_fraction="half"))
 

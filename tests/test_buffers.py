@@ -354,6 +354,76 @@ def test_auto_episode_start_fraction_is_the_share_of_steps_in_first_windows(n_en
         RecurrentSequenceReplayBuffer(200, OBS_SPACE, space, "cpu", 1, episode_start_fraction="Auto")
 
 
+@pytest.mark.parametrize("n_envs,size,steps", [(1, 400, 300), (3, 600, 150), (2, 60, 500)])  # the last one wraps
+@pytest.mark.parametrize("horizon", [1, 12, 90, 10_000])  # per env: 1, 4 or 6, 30 or 45, the whole buffer
+def test_auto_start_horizon_takes_the_share_over_the_newest_steps_and_the_scale_multiplies_it(n_envs, size, steps, horizon):
+    # auto_start_horizon: the "auto" share over the newest horizon // n_envs stored steps of each env (their place in
+    # their episode read from the observations, counted from the oldest stored step for an episode whose beginning
+    # is overwritten); beyond the stored steps, the whole buffer's share. auto_start_scale multiplies the share
+    # before the cap.
+    from sb3_adrqn.common.buffers import AUTO_START_FRACTION_CAP
+
+    def make(**kwargs):
+        buffer = RecurrentSequenceReplayBuffer(
+            size,
+            OBS_SPACE,
+            spaces.Discrete(N_ACTIONS),
+            "cpu",
+            n_envs,
+            sequence_length=3,
+            episode_start_fraction="auto",
+            **kwargs,
+        )
+        fill(buffer, n_envs, steps, np.random.default_rng(5), max_len=20)
+        return buffer
+
+    whole = make()
+    per_env = whole.buffer_size
+    order = [(whole.pos + 1 + k) % per_env for k in range(per_env - 1)] if whole.full else list(range(whole.pos))
+    inside = np.zeros((len(order), n_envs), dtype=bool)  # [stored step from the oldest, env]: within a first window
+    for env in range(n_envs):
+        first_step = whole.observations[order[0], env, 2]
+        for k, t in enumerate(order):
+            step = whole.observations[t, env, 2]
+            if step < first_step or (k > 0 and step == 0):
+                first_step = 0
+            inside[k, env] = step - first_step < 3
+    share = float(np.mean(inside[-max(horizon // n_envs, 1) :]))
+    assert whole.current_start_fraction() == pytest.approx(min(np.mean(inside), AUTO_START_FRACTION_CAP))
+    for scale in (1.0, 0.5, 0.25, 4.0):
+        buffer = make(auto_start_horizon=horizon, **({} if scale == 1.0 else dict(auto_start_scale=scale)))
+        assert (buffer.auto_start_horizon, buffer.auto_start_scale) == (horizon, scale)
+        assert buffer.current_start_fraction() == pytest.approx(min(scale * share, AUTO_START_FRACTION_CAP))
+    if horizon == 90 and n_envs == 1:  # a horizon within the buffer: not the whole buffer's share
+        assert share != pytest.approx(float(np.mean(inside)))
+
+
+def test_auto_start_options_need_auto_and_valid_values():
+    space = spaces.Discrete(N_ACTIONS)
+
+    def make(**kwargs):
+        return RecurrentSequenceReplayBuffer(200, OBS_SPACE, space, "cpu", 1, **kwargs)
+
+    for kwargs in (
+        dict(auto_start_horizon=100),
+        dict(auto_start_scale=0.5),
+        dict(episode_start_fraction=0.25, auto_start_horizon=100),
+    ):
+        with pytest.raises(
+            ValueError, match=r"shapes? the share that episode_start_fraction='auto' chooses, but episode_start_fraction is"
+        ):
+            make(**kwargs)
+    for horizon in (0, -5, 2.5, True, "100"):
+        with pytest.raises(ValueError, match="auto_start_horizon must be an integer >= 1"):
+            make(episode_start_fraction="auto", auto_start_horizon=horizon)
+    for scale in (0, -1.0, float("inf"), float("nan"), "half", None):
+        with pytest.raises(ValueError, match="auto_start_scale must be a number > 0"):
+            make(episode_start_fraction="auto", auto_start_scale=scale)
+    buffer = make(episode_start_fraction="auto", auto_start_horizon=np.int64(50), auto_start_scale=2)
+    assert (buffer.auto_start_horizon, buffer.auto_start_scale) == (50, 2.0)
+    assert type(buffer.auto_start_horizon) is int and type(buffer.auto_start_scale) is float
+
+
 @pytest.mark.parametrize("prioritized", [False, True])
 @pytest.mark.parametrize("n_envs,size,steps,burn_in", [(1, 400, 300, 0), (3, 600, 150, 2), (2, 80, 500, 0)])  # wraps
 def test_episode_start_length_gives_the_start_windows_a_batch_of_their_own(n_envs, size, steps, burn_in, prioritized):

@@ -43,6 +43,7 @@ from sb3_adrqn.common.atomic import atomic_write
 from sb3_adrqn.common.buffers import (
     PrioritizedSequenceReplayBuffer,
     RecurrentSequenceReplayBuffer,
+    check_auto_start,
     check_episode_start_fraction,
     check_episode_start_length,
     check_episode_start_weight,
@@ -898,6 +899,11 @@ class ADRQN(DQN):
             buffer.episode_start_fraction,
             buffer.buffer_size,
             buffer.n_envs,
+        )
+        buffer.auto_start_horizon, buffer.auto_start_scale = check_auto_start(
+            self.replay_buffer_kwargs.get("auto_start_horizon"),
+            self.replay_buffer_kwargs.get("auto_start_scale", 1.0),
+            buffer.episode_start_fraction,
         )
         if isinstance(buffer, PrioritizedSequenceReplayBuffer):
             buffer.episode_start_weight = check_episode_start_weight(

@@ -73,6 +73,11 @@ class RecurrentSequenceReplayBuffer(ReplayBuffer):
         the share of the stored steps that lie within the first ``sequence_length`` steps of their episode (the
         steps a window from the episode's start trains), at most :data:`AUTO_START_FRACTION_CAP`: large where
         episodes are short, small where they are long (:meth:`current_start_fraction`).
+    :param auto_start_horizon: With ``episode_start_fraction="auto"``, the number of most recent stored transitions
+        (over all envs) whose share is taken, so that it follows the episodes the agent plays now rather than those of
+        the whole buffer (``None``, the default: every stored step). Needs ``"auto"``.
+    :param auto_start_scale: With ``episode_start_fraction="auto"``, the factor (> 0) on that share before the cap
+        (1 by default). Needs ``"auto"``.
     :param episode_start_length: Trained steps of the windows from episode starts, when they should be longer than
         the others (``None``, the default: ``sequence_length``, one batch). With a length of its own a sample holds
         two batches, the other windows and the episode-start ones (:attr:`SequenceBatch.episode_starts
@@ -98,6 +103,8 @@ class RecurrentSequenceReplayBuffer(ReplayBuffer):
         burn_in: int = 0,
         episode_start_fraction: float | str = 0.0,
         episode_start_length: int | None = None,
+        auto_start_horizon: int | None = None,
+        auto_start_scale: float = 1.0,
     ) -> None:
         # ReplayBuffer.__init__ would allocate a second copy of the observations (next_observations) and does
         # not support Dict spaces: set up the common fields from BaseBuffer and allocate our own storage.
@@ -127,6 +134,9 @@ class RecurrentSequenceReplayBuffer(ReplayBuffer):
         self.episode_start_fraction = check_episode_start_fraction(episode_start_fraction)
         self.episode_start_length = check_episode_start_length(
             episode_start_length, self.episode_start_fraction, self.buffer_size, n_envs
+        )
+        self.auto_start_horizon, self.auto_start_scale = check_auto_start(
+            auto_start_horizon, auto_start_scale, self.episode_start_fraction
         )
         self.optimize_memory_usage = optimize_memory_usage
         self.handle_timeout_termination = handle_timeout_termination
@@ -412,7 +422,8 @@ class RecurrentSequenceReplayBuffer(ReplayBuffer):
     def current_start_fraction(self) -> float:
         """
         The fraction of the next batch drawn from episode starts: ``episode_start_fraction``, or with ``"auto"`` the
-        share of the stored steps that lie within the first :attr:`start_window_length` steps of their episode, at most
+        share of the stored steps (the last ``auto_start_horizon`` transitions, if set) that lie within the first
+        :attr:`start_window_length` steps of their episode, times ``auto_start_scale``, at most
         :data:`AUTO_START_FRACTION_CAP` (0 while nothing is stored).
         """
         if self.episode_start_fraction != "auto":
@@ -420,13 +431,22 @@ class RecurrentSequenceReplayBuffer(ReplayBuffer):
         n_stored = self.buffer_size - 1 if self.full else self.pos
         if n_stored == 0:
             return 0.0
-        # Stored steps from the oldest on (the write head left out); the oldest counts as an episode's first step.
-        order = (self.pos + 1 + np.arange(n_stored)) % self.buffer_size if self.full else np.arange(n_stored)
+        length = self.start_window_length
+        counted = (
+            n_stored if self.auto_start_horizon is None else min(max(self.auto_start_horizon // self.n_envs, 1), n_stored)
+        )
+        # The counted steps and the length before them (the first step read counts as an episode's first step): a
+        # counted step lies within the first length steps of its episode exactly when an episode began among its last
+        # length steps, all read, so looking no further back gives the share the whole buffer would.
+        n_read = min(counted + length, n_stored)
+        oldest = (self.pos + 1) % self.buffer_size if self.full else 0
+        order = (oldest + n_stored - n_read + np.arange(n_read)) % self.buffer_size
         began = np.roll(self.dones, 1, axis=0)[order] > 0
         began[0] = True
-        time = np.arange(n_stored)[:, None]
+        time = np.arange(n_read)[:, None]
         position = time - np.maximum.accumulate(np.where(began, time, 0), axis=0)  # steps since the episode began
-        return min(float(np.mean(position < self.start_window_length)), AUTO_START_FRACTION_CAP)
+        share = float(np.mean(position[n_read - counted :] < length))
+        return min(self.auto_start_scale * share, AUTO_START_FRACTION_CAP)
 
     def episode_start_indices(self) -> np.ndarray:
         """
@@ -565,6 +585,8 @@ def upgrade_saved_attributes(attributes: dict[str, Any], burn_in: int) -> None:
     attributes.setdefault("burn_in", burn_in)
     attributes.setdefault("episode_start_fraction", 0.0)  # buffers saved before it existed sampled uniformly
     attributes.setdefault("episode_start_length", None)  # and drew every window at sequence_length
+    attributes.setdefault("auto_start_horizon", None)  # and took the "auto" share over the whole buffer, unscaled
+    attributes.setdefault("auto_start_scale", 1.0)
 
 
 #: The largest fraction of a batch that ``episode_start_fraction="auto"`` draws from episode starts (the T-maze
@@ -615,6 +637,35 @@ def check_episode_start_length(
             f"holds {buffer_size} per env; use buffer_size >= {(value + 1) * n_envs}"
         )
     return int(value)
+
+
+def check_auto_start(horizon: Any, scale: Any, episode_start_fraction: float | str) -> tuple[int | None, float]:
+    """
+    ``auto_start_horizon`` as an int ``>= 1`` or ``None`` and ``auto_start_scale`` as a float ``> 0``; else a
+    ``ValueError`` that names the problem (also for either given without ``episode_start_fraction="auto"``, which
+    alone reads them).
+
+    :param horizon: A given ``auto_start_horizon``.
+    :param scale: A given ``auto_start_scale``.
+    :param episode_start_fraction: The buffer's ``episode_start_fraction`` (checked).
+    :return: The horizon and the scale.
+    """
+    if horizon is not None and (isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) or horizon < 1):
+        raise ValueError(f"auto_start_horizon must be an integer >= 1 (transitions) or None, got {horizon!r}")
+    if isinstance(scale, bool) or not isinstance(scale, (int, float, np.number)) or not 0 < scale < np.inf:
+        raise ValueError(f"auto_start_scale must be a number > 0, got {scale!r}")
+    given = [
+        name
+        for name, value, default in (("auto_start_horizon", horizon, None), ("auto_start_scale", scale, 1.0))
+        if value != default
+    ]
+    if given and episode_start_fraction != "auto":
+        raise ValueError(
+            f"{' and '.join(given)} {'shape' if len(given) > 1 else 'shapes'} the share that "
+            "episode_start_fraction='auto' chooses, but "
+            f"episode_start_fraction is {episode_start_fraction!r}: give episode_start_fraction='auto' too"
+        )
+    return (None if horizon is None else int(horizon)), float(scale)
 
 
 #: The values of :class:`PrioritizedSequenceReplayBuffer`'s ``episode_start_weight``.
