@@ -914,6 +914,21 @@ SINCE_PRIORITIZED: tuple[Algo, ...] = (
             "episode_start_weight": "mean",
         },
     ),
+    ADRQN_DEFAULTS.variant(
+        "adrqn_long_recent_auto_step_mean",
+        "`adrqn_long_recent_auto_mean` with the start windows' episodes drawn in proportion to their stored length "
+        '(`episode_start_draw="step"`: the episode of a uniformly drawn stored step) instead of uniformly among the '
+        "stored episode starts, most of which on flickering CartPole begin the short episodes of early training; "
+        "previous action through `PrevActionWrapper`",
+        replay_buffer_kwargs={
+            "episode_start_fraction": "auto",
+            "auto_start_horizon": 5000,
+            "auto_start_scale": 0.5,
+            "episode_start_length": 32,
+            "episode_start_weight": "mean",
+            "episode_start_draw": "step",
+        },
+    ),
 )
 ALGOS: dict[str, Algo] = {
     algo.name: _uniform(_one_step(algo))

@@ -434,21 +434,25 @@ def test_episode_start_fraction_reaches_the_buffer_and_a_loaded_buffer_samples_a
     assert again.replay_buffer.episode_start_fraction == "auto"
     assert (again.replay_buffer.auto_start_horizon, again.replay_buffer.auto_start_scale) == (None, 1.0)
     # Its horizon and scale reach the buffer, and a loaded buffer takes the loading model's (how windows are drawn).
-    recent = dict(episode_start_fraction="auto", auto_start_horizon=100, auto_start_scale=0.5)
+    recent = dict(episode_start_fraction="auto", auto_start_horizon=100, auto_start_scale=0.5, episode_start_draw="step")
     shaped = ADRQN("MlpLstmPolicy", env, policy_kwargs=SMALL, sequence_length=8, **dict(FAST, replay_buffer_kwargs=recent))
     assert (shaped.replay_buffer.auto_start_horizon, shaped.replay_buffer.auto_start_scale) == (100, 0.5)
+    assert shaped.replay_buffer.episode_start_draw == "step"
     shaped.load_replay_buffer(tmp_path / "buffer")
     assert (shaped.replay_buffer.auto_start_horizon, shaped.replay_buffer.auto_start_scale) == (100, 0.5)
+    assert shaped.replay_buffer.episode_start_draw == "step"
     assert 0 < shaped.replay_buffer.current_start_fraction() <= 0.5
     again.replay_buffer = shaped.replay_buffer
     again.save_replay_buffer(tmp_path / "shaped")
-    again.load_replay_buffer(tmp_path / "shaped")  # the file's horizon and scale give way to the model's
+    again.load_replay_buffer(tmp_path / "shaped")  # the file's horizon, scale and draw give way to the model's
     assert (again.replay_buffer.auto_start_horizon, again.replay_buffer.auto_start_scale) == (None, 1.0)
-    for name in ("auto_start_horizon", "auto_start_scale"):  # a file written before they existed
+    assert again.replay_buffer.episode_start_draw == "episode"
+    for name in ("auto_start_horizon", "auto_start_scale", "episode_start_draw"):  # a file written before they existed
         del vars(shaped.replay_buffer)[name]
     shaped.save_replay_buffer(tmp_path / "older")
     shaped.load_replay_buffer(tmp_path / "older")
     assert (shaped.replay_buffer.auto_start_horizon, shaped.replay_buffer.auto_start_scale) == (100, 0.5)
+    assert shaped.replay_buffer.episode_start_draw == "step"
     with pytest.raises(ValueError, match="auto_start_horizon shapes the share that episode_start_fraction='auto' chooses"):
         ADRQN("MlpLstmPolicy", env, replay_buffer_kwargs=dict(episode_start_fraction=0.25, auto_start_horizon=100))
     with pytest.raises(ValueError, match="episode_start_fraction must be a number in \\[0, 1\\] or 'auto'"):

@@ -398,6 +398,48 @@ def test_auto_start_horizon_takes_the_share_over_the_newest_steps_and_the_scale_
         assert share != pytest.approx(float(np.mean(inside)))
 
 
+@pytest.mark.parametrize("prioritized", [False, True])
+@pytest.mark.parametrize("n_envs,size,steps", [(1, 400, 300), (3, 600, 150), (2, 60, 500)])  # the last one wraps
+def test_episode_start_draw_step_draws_episodes_in_proportion_to_their_stored_length(n_envs, size, steps, prioritized):
+    # episode_start_draw="step": the start windows' episodes are drawn in proportion to their stored length (the
+    # steps from their start up to the next start of the env, or the write head), the episode of a uniformly drawn
+    # step; "episode" (the default) draws every stored episode start alike.
+    from sb3_adrqn.common.buffers import PrioritizedSequenceReplayBuffer
+
+    buffer_class = PrioritizedSequenceReplayBuffer if prioritized else RecurrentSequenceReplayBuffer
+    extra = {"beta": 0.5} if prioritized else {}
+    draws = {}
+    for draw in ("episode", "step"):
+        buffer = buffer_class(
+            size, OBS_SPACE, spaces.Discrete(N_ACTIONS), "cpu", n_envs, sequence_length=3, episode_start_fraction=0.5,
+            episode_start_draw=draw,
+        )  # fmt: skip
+        assert buffer.episode_start_draw == draw
+        heads = fill(buffer, n_envs, steps, np.random.default_rng(3), max_len=25)
+        firsts = buffer.episode_start_indices()
+        t, env = np.divmod(firsts, n_envs)
+        # Each start's stored length, from the observations: the stored steps of its (env, episode).
+        stored = np.ones(buffer.buffer_size, dtype=bool)
+        stored[buffer.pos] = False
+        if not buffer.full:
+            stored[buffer.pos :] = False
+        ids = buffer.observations[:, :, :2]
+        expected = np.array(
+            [np.sum(stored & (ids[:, e, 1] == ids[k, e, 1]) & (ids[:, e, 0] == e)) for k, e in zip(t, env, strict=True)]
+        )
+        np.testing.assert_array_equal(buffer.episode_start_lengths(firsts), expected)
+        np.random.seed(0)
+        check_windows(buffer.sample(100, **extra), 3, heads)
+        first = buffer.sample(10_000, **extra).observations.numpy()[:5_000, 0]
+        assert (first[:, 2] == 0).all()  # every start window begins its episode
+        keys = {(int(e), int(ids[k, e, 1])): i for i, (k, e) in enumerate(zip(t, env, strict=True))}
+        counts = np.bincount([keys[(int(o[0]), int(o[1]))] for o in first], minlength=firsts.size)
+        draws[draw] = counts / counts.sum()
+        target = expected / expected.sum() if draw == "step" else np.full(firsts.size, 1 / firsts.size)
+        np.testing.assert_allclose(draws[draw], target, atol=0.02)
+    assert np.abs(draws["step"] - draws["episode"]).max() > 0.01  # the two draws differ where lengths do
+
+
 def test_auto_start_options_need_auto_and_valid_values():
     space = spaces.Discrete(N_ACTIONS)
 
@@ -419,6 +461,10 @@ def test_auto_start_options_need_auto_and_valid_values():
     for scale in (0, -1.0, float("inf"), float("nan"), "half", None):
         with pytest.raises(ValueError, match="auto_start_scale must be a number > 0"):
             make(episode_start_fraction="auto", auto_start_scale=scale)
+    with pytest.raises(ValueError, match=r"episode_start_draw must be one of \('episode', 'step'\), got 'steps'"):
+        make(episode_start_fraction=0.5, episode_start_draw="steps")
+    with pytest.raises(ValueError, match="episode_start_draw='step' says how .* but episode_start_fraction is 0"):
+        make(episode_start_draw="step")
     buffer = make(episode_start_fraction="auto", auto_start_horizon=np.int64(50), auto_start_scale=2)
     assert (buffer.auto_start_horizon, buffer.auto_start_scale) == (50, 2.0)
     assert type(buffer.auto_start_horizon) is int and type(buffer.auto_start_scale) is float

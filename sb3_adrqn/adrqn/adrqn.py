@@ -44,6 +44,7 @@ from sb3_adrqn.common.buffers import (
     PrioritizedSequenceReplayBuffer,
     RecurrentSequenceReplayBuffer,
     check_auto_start,
+    check_episode_start_draw,
     check_episode_start_fraction,
     check_episode_start_length,
     check_episode_start_weight,
@@ -899,6 +900,9 @@ class ADRQN(DQN):
             buffer.episode_start_fraction,
             buffer.buffer_size,
             buffer.n_envs,
+        )
+        buffer.episode_start_draw = check_episode_start_draw(
+            self.replay_buffer_kwargs.get("episode_start_draw", "episode"), buffer.episode_start_fraction
         )
         buffer.auto_start_horizon, buffer.auto_start_scale = check_auto_start(
             self.replay_buffer_kwargs.get("auto_start_horizon"),

@@ -73,6 +73,11 @@ class RecurrentSequenceReplayBuffer(ReplayBuffer):
         the share of the stored steps that lie within the first ``sequence_length`` steps of their episode (the
         steps a window from the episode's start trains), at most :data:`AUTO_START_FRACTION_CAP`: large where
         episodes are short, small where they are long (:meth:`current_start_fraction`).
+    :param episode_start_draw: How the episode starts of those windows are drawn: ``"episode"`` (the default),
+        uniformly among the stored episode starts, so that each stored episode is as likely as any other; ``"step"``, in
+        proportion to the stored length of the episode each begins (the episode of a uniformly drawn stored step), so
+        that the start windows follow the steps the buffer holds: where the first episodes were short and the later
+        ones long (a policy that learns to last), uniform starts come mostly from the oldest, shortest episodes.
     :param auto_start_horizon: With ``episode_start_fraction="auto"``, the number of most recent stored transitions
         (over all envs) whose share is taken, so that it follows the episodes the agent plays now rather than those of
         the whole buffer (``None``, the default: every stored step). Needs ``"auto"``.
@@ -103,6 +108,7 @@ class RecurrentSequenceReplayBuffer(ReplayBuffer):
         burn_in: int = 0,
         episode_start_fraction: float | str = 0.0,
         episode_start_length: int | None = None,
+        episode_start_draw: str = "episode",
         auto_start_horizon: int | None = None,
         auto_start_scale: float = 1.0,
     ) -> None:
@@ -135,6 +141,7 @@ class RecurrentSequenceReplayBuffer(ReplayBuffer):
         self.episode_start_length = check_episode_start_length(
             episode_start_length, self.episode_start_fraction, self.buffer_size, n_envs
         )
+        self.episode_start_draw = check_episode_start_draw(episode_start_draw, self.episode_start_fraction)
         self.auto_start_horizon, self.auto_start_scale = check_auto_start(
             auto_start_horizon, auto_start_scale, self.episode_start_fraction
         )
@@ -410,14 +417,39 @@ class RecurrentSequenceReplayBuffer(ReplayBuffer):
     def _draw_episode_starts(self, batch_size: int) -> np.ndarray:
         """
         The flat indices ``t * n_envs + env`` of the batch's ``round(episode_start_fraction * batch_size)`` windows
-        that begin at an episode start, drawn uniformly (with replacement) among the stored ones; none while no
+        that begin at an episode start, drawn (with replacement) among the stored ones as ``episode_start_draw`` says:
+        uniformly, or in proportion to their episodes' stored lengths (:meth:`episode_start_lengths`); none while no
         episode start is stored yet (one long running episode), so that every window is drawn as usual.
         """
         n_first = round(self.current_start_fraction() * batch_size)
         firsts = self.episode_start_indices() if n_first > 0 else np.zeros(0, dtype=np.int64)
         if firsts.size == 0:
             return firsts
+        if self.episode_start_draw == "step":
+            cumulative = np.cumsum(self.episode_start_lengths(firsts))
+            drawn = np.searchsorted(cumulative, np.random.random(n_first) * cumulative[-1], side="right")
+            return firsts[np.minimum(drawn, firsts.size - 1)]
         return firsts[np.random.randint(0, firsts.size, size=n_first)]
+
+    def episode_start_lengths(self, firsts: np.ndarray) -> np.ndarray:
+        """
+        The stored length of the episode that begins at each of ``firsts`` (:meth:`episode_start_indices`): the steps
+        from it up to the next stored episode start of its env, or for its env's running episode up to the write head.
+
+        :param firsts: Flat indices ``t * n_envs + env`` of stored episode starts.
+        :return: Their episodes' lengths, ``>= 1``.
+        """
+        times, envs = np.divmod(firsts, self.n_envs)
+        oldest = (self.pos + 1) % self.buffer_size if self.full else 0
+        n_stored = self.buffer_size - 1 if self.full else self.pos
+        place = (times - oldest) % self.buffer_size  # steps after the oldest stored one; the write head is n_stored
+        order = np.lexsort((place, envs))
+        ordered_place, ordered_env = place[order], envs[order]
+        following = np.append(ordered_place[1:], n_stored)
+        following[:-1][ordered_env[1:] != ordered_env[:-1]] = n_stored  # an env's last start: up to the write head
+        lengths = np.empty_like(place)
+        lengths[order] = following - ordered_place
+        return lengths
 
     def current_start_fraction(self) -> float:
         """
@@ -585,6 +617,7 @@ def upgrade_saved_attributes(attributes: dict[str, Any], burn_in: int) -> None:
     attributes.setdefault("burn_in", burn_in)
     attributes.setdefault("episode_start_fraction", 0.0)  # buffers saved before it existed sampled uniformly
     attributes.setdefault("episode_start_length", None)  # and drew every window at sequence_length
+    attributes.setdefault("episode_start_draw", "episode")  # and drew the start windows' episodes uniformly
     attributes.setdefault("auto_start_horizon", None)  # and took the "auto" share over the whole buffer, unscaled
     attributes.setdefault("auto_start_scale", 1.0)
 
@@ -637,6 +670,29 @@ def check_episode_start_length(
             f"holds {buffer_size} per env; use buffer_size >= {(value + 1) * n_envs}"
         )
     return int(value)
+
+
+#: The values of ``episode_start_draw``.
+EPISODE_START_DRAWS = ("episode", "step")
+
+
+def check_episode_start_draw(value: Any, episode_start_fraction: float | str) -> str:
+    """
+    ``value`` if it is one of :data:`EPISODE_START_DRAWS`, else a ``ValueError`` that names them (also for ``"step"``
+    given without windows from episode starts).
+
+    :param value: A given ``episode_start_draw``.
+    :param episode_start_fraction: The buffer's ``episode_start_fraction`` (checked).
+    :return: ``value``.
+    """
+    if value not in EPISODE_START_DRAWS:
+        raise ValueError(f"episode_start_draw must be one of {EPISODE_START_DRAWS}, got {value!r}")
+    if value != "episode" and episode_start_fraction == 0:
+        raise ValueError(
+            f"episode_start_draw={value!r} says how the windows from episode starts are drawn, but "
+            "episode_start_fraction is 0 (none is drawn): give episode_start_fraction too"
+        )
+    return str(value)
 
 
 def check_auto_start(horizon: Any, scale: Any, episode_start_fraction: float | str) -> tuple[int | None, float]:
