@@ -929,6 +929,14 @@ SINCE_PRIORITIZED: tuple[Algo, ...] = (
             "episode_start_draw": "step",
         },
     ),
+    ADRQN_DEFAULTS.variant(
+        "adrqn_long_starts5_mean",
+        "`adrqn_long_starts25_mean` with a twentieth of each batch from episode starts throughout (`replay_buffer_kwargs="
+        'dict(episode_start_fraction=0.05, episode_start_length=32, episode_start_weight="mean")`: 61 windows of 10 '
+        "steps and 3 of 32), about the share `adrqn_long_recent_auto_mean` chose on flickering CartPole after 10k "
+        "steps, without its larger share early on; previous action through `PrevActionWrapper`",
+        replay_buffer_kwargs={"episode_start_fraction": 0.05, "episode_start_length": 32, "episode_start_weight": "mean"},
+    ),
 )
 ALGOS: dict[str, Algo] = {
     algo.name: _uniform(_one_step(algo))
