@@ -594,6 +594,24 @@ ADRQN_SEQ32_STARTS_G64 = ADRQN_DEFAULTS.variant(
     replay_buffer_kwargs={"episode_start_fraction": 0.5},
     gradient_steps=64,
 )
+#: Episode-start windows of 32 steps whose share follows the episodes the agent plays now (the newest 5k steps, halved):
+#: the base of the entries that vary how their episodes are drawn.
+ADRQN_LONG_RECENT_AUTO_MEAN = ADRQN_DEFAULTS.variant(
+    "adrqn_long_recent_auto_mean",
+    "`adrqn_long_starts25_mean` (32-step windows from episode starts, taken from the defaults' 64 and weighed "
+    "as one of the 10-step windows) with the share chosen by the episodes the agent plays now (`replay_buffer_kwargs="
+    'dict(episode_start_fraction="auto", auto_start_horizon=5000, auto_start_scale=0.5, episode_start_length=32, '
+    'episode_start_weight="mean")`: half the share of the newest 5k stored steps within the first 32 of their '
+    "episode, at most half the batch), so that short episodes (the T-maze's) get about a quarter and CartPole's "
+    "long ones about a tenth; previous action through `PrevActionWrapper`",
+    replay_buffer_kwargs={
+        "episode_start_fraction": "auto",
+        "auto_start_horizon": 5000,
+        "auto_start_scale": 0.5,
+        "episode_start_length": 32,
+        "episode_start_weight": "mean",
+    },
+)
 #: Entries defined since prioritised replay became the class default: they measure on top of today's defaults, as they
 #: are (not through :func:`_uniform`). The ``*_uniform`` entries run the defaults before (uniform windows); the runs
 #: of ``adrqn_per``, ``drqn_per`` and ``ddrqn_per``, which measured today's defaults before they were, are the records
@@ -898,36 +916,14 @@ SINCE_PRIORITIZED: tuple[Algo, ...] = (
         gradient_steps=64,
         munchausen=True,
     ),
-    ADRQN_DEFAULTS.variant(
-        "adrqn_long_recent_auto_mean",
-        "`adrqn_long_starts25_mean` (32-step windows from episode starts, taken from the defaults' 64 and weighed "
-        "as one of the 10-step windows) with the share chosen by the episodes the agent plays now (`replay_buffer_kwargs="
-        'dict(episode_start_fraction="auto", auto_start_horizon=5000, auto_start_scale=0.5, episode_start_length=32, '
-        'episode_start_weight="mean")`: half the share of the newest 5k stored steps within the first 32 of their '
-        "episode, at most half the batch), so that short episodes (the T-maze's) get about a quarter and CartPole's "
-        "long ones about a tenth; previous action through `PrevActionWrapper`",
-        replay_buffer_kwargs={
-            "episode_start_fraction": "auto",
-            "auto_start_horizon": 5000,
-            "auto_start_scale": 0.5,
-            "episode_start_length": 32,
-            "episode_start_weight": "mean",
-        },
-    ),
-    ADRQN_DEFAULTS.variant(
+    ADRQN_LONG_RECENT_AUTO_MEAN,
+    ADRQN_LONG_RECENT_AUTO_MEAN.variant(
         "adrqn_long_recent_auto_step_mean",
         "`adrqn_long_recent_auto_mean` with the start windows' episodes drawn in proportion to their stored length "
         '(`episode_start_draw="step"`: the episode of a uniformly drawn stored step) instead of uniformly among the '
         "stored episode starts, most of which on flickering CartPole begin the short episodes of early training; "
         "previous action through `PrevActionWrapper`",
-        replay_buffer_kwargs={
-            "episode_start_fraction": "auto",
-            "auto_start_horizon": 5000,
-            "auto_start_scale": 0.5,
-            "episode_start_length": 32,
-            "episode_start_weight": "mean",
-            "episode_start_draw": "step",
-        },
+        replay_buffer_kwargs={**ADRQN_LONG_RECENT_AUTO_MEAN.kwargs["replay_buffer_kwargs"], "episode_start_draw": "step"},
     ),
     ADRQN_DEFAULTS.variant(
         "adrqn_long_starts5_mean",
@@ -2140,8 +2136,7 @@ def algo_linestyle(algo: str) -> LineStyle:
     """
     The line style of ``algo``'s learning curves, one per colour group of :func:`algo_color` (:data:`PALETTE_GROUPS`):
     solid, dashed, dash-dot, dotted, dash-dot-dot, densely dashed, loosely dotted, densely dash-dotted, densely dotted,
-    so that two
-    curves whose colours come close still look apart.
+    so that two curves whose colours come close still look apart.
     """
     return PALETTE_GROUPS[_palette_slot(algo)[0]][2]
 

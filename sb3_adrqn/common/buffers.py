@@ -440,8 +440,7 @@ class RecurrentSequenceReplayBuffer(ReplayBuffer):
         :return: Their episodes' lengths, ``>= 1``.
         """
         times, envs = np.divmod(firsts, self.n_envs)
-        oldest = (self.pos + 1) % self.buffer_size if self.full else 0
-        n_stored = self.buffer_size - 1 if self.full else self.pos
+        oldest, n_stored = self._stored_span()
         place = (times - oldest) % self.buffer_size  # steps after the oldest stored one; the write head is n_stored
         order = np.lexsort((place, envs))
         ordered_place, ordered_env = place[order], envs[order]
@@ -450,6 +449,12 @@ class RecurrentSequenceReplayBuffer(ReplayBuffer):
         lengths = np.empty_like(place)
         lengths[order] = following - ordered_place
         return lengths
+
+    def _stored_span(self) -> tuple[int, int]:
+        """The time index of the oldest stored step and the number of stored steps per env (the write head left out)."""
+        if self.full:
+            return (self.pos + 1) % self.buffer_size, self.buffer_size - 1
+        return 0, self.pos
 
     def current_start_fraction(self) -> float:
         """
@@ -460,7 +465,7 @@ class RecurrentSequenceReplayBuffer(ReplayBuffer):
         """
         if self.episode_start_fraction != "auto":
             return float(self.episode_start_fraction)
-        n_stored = self.buffer_size - 1 if self.full else self.pos
+        oldest, n_stored = self._stored_span()
         if n_stored == 0:
             return 0.0
         length = self.start_window_length
@@ -471,7 +476,6 @@ class RecurrentSequenceReplayBuffer(ReplayBuffer):
         # counted step lies within the first length steps of its episode exactly when an episode began among its last
         # length steps, all read, so looking no further back gives the share the whole buffer would.
         n_read = min(counted + length, n_stored)
-        oldest = (self.pos + 1) % self.buffer_size if self.full else 0
         order = (oldest + n_stored - n_read + np.arange(n_read)) % self.buffer_size
         began = np.roll(self.dones, 1, axis=0)[order] > 0
         began[0] = True
