@@ -70,10 +70,10 @@ def _train(tmp_path, algo, env_id, *extra, learning_starts=100):
 
 @pytest.mark.parametrize("algo,env_id", ENTRIES)
 def test_train_then_enjoy(tmp_path, algo, env_id, capsys):
-    # On Pong the paper's network updates after every step at about 0.5 s each on 2 cores: 20 updates show the plumbing
+    # On Pong the paper's network updates after every step at about 0.5 s each on 2 cores: 10 updates show the plumbing
     pong = "Pong" in env_id
     argv = list(sys.argv)
-    _train(tmp_path, algo, env_id, "-n", "200" if pong else "300", learning_starts=180 if pong else 100)
+    _train(tmp_path, algo, env_id, "-n", "200" if pong else "300", learning_starts=190 if pong else 100)
     assert sys.argv == argv  # rl_zoo3 reads sys.argv: main() sets it for the call and puts the process's back
     run = tmp_path / algo / f"{env_id.replace('/', '-')}_1"
     assert (run / f"{env_id.replace('/', '-')}.zip").exists() or list(run.glob("*.zip"))
