@@ -925,6 +925,17 @@ SINCE_PRIORITIZED: tuple[Algo, ...] = (
         "previous action through `PrevActionWrapper`",
         replay_buffer_kwargs={**ADRQN_LONG_RECENT_AUTO_MEAN.kwargs["replay_buffer_kwargs"], "episode_start_draw": "step"},
     ),
+    ADRQN_LONG_RECENT_AUTO_MEAN.variant(
+        "adrqn_long_recent_auto_half_mean",
+        "`adrqn_long_recent_auto_mean` with the start windows' weight scaled by 0.45 (`episode_start_weight_scale="
+        "0.45`), so that the gradient of a 32-step start window is about that of one 10-step window (it was 2.1-2.4 "
+        "times that of as many of the batch's other windows on flickering CartPole at 15k and 30k steps); previous "
+        "action through `PrevActionWrapper`",
+        replay_buffer_kwargs={
+            **ADRQN_LONG_RECENT_AUTO_MEAN.kwargs["replay_buffer_kwargs"],
+            "episode_start_weight_scale": 0.45,
+        },
+    ),
     ADRQN_DEFAULTS.variant(
         "adrqn_long_starts5_mean",
         "`adrqn_long_starts25_mean` with a twentieth of each batch from episode starts throughout (`replay_buffer_kwargs="

@@ -417,3 +417,62 @@ def test_episode_start_weight_mean_with_longer_start_windows_weighs_each_as_one_
             assert float(parts[0] / (parts[0] + parts[1])) == pytest.approx(0.25, rel=1e-5)
             whole += 1
     assert whole > 0
+
+
+def test_episode_start_weight_scale_multiplies_only_the_start_windows_weight():
+    # episode_start_weight_scale=k: the episode-start windows weigh k times what episode_start_weight gives them (with
+    # longer windows of their own too); the other windows, and which windows are drawn, do not change.
+    rng = np.random.default_rng(11)
+    for weight, lengths in (("one", {}), ("mean", {}), ("mean", dict(episode_start_length=16))):
+        kwargs = dict(sequence_length=4, alpha=1.0, episode_start_fraction=0.25, episode_start_weight=weight, **lengths)
+        priorities = rng.random(400) * 10
+        buffers = {}
+        for scale in (1.0, 0.4):
+            buffer = PrioritizedSequenceReplayBuffer(
+                400, OBS_SPACE, spaces.Discrete(N_ACTIONS), "cpu", 1, episode_start_weight_scale=scale, **kwargs
+            )
+            fill(buffer, 1, 399, np.random.default_rng(12), max_len=60)
+            buffer.update_priorities(np.arange(400), priorities)
+            buffers[scale] = buffer
+        for _ in range(5):
+            seed = int(rng.integers(1 << 30))
+            samples = {}
+            for scale, buffer in buffers.items():
+                np.random.seed(seed)
+                samples[scale] = buffer.sample(16, beta=0.8)
+            plain, scaled = samples[1.0], samples[0.4]
+            starts = [sample.episode_starts if lengths else sample for sample in (plain, scaled)]
+            n_first = starts[0].weights.shape[0] if lengths else 4
+            np.testing.assert_array_equal(plain.indices, scaled.indices)  # the same windows
+            np.testing.assert_allclose(
+                starts[1].weights.numpy()[:n_first], 0.4 * starts[0].weights.numpy()[:n_first], rtol=1e-6
+            )
+            rest = slice(None) if lengths else slice(4, None)
+            np.testing.assert_array_equal(scaled.weights.numpy()[rest], plain.weights.numpy()[rest])
+
+
+def test_episode_start_weight_scale_is_checked_reaches_the_buffer_and_a_loaded_one(tmp_path):
+    space = (OBS_SPACE, spaces.Discrete(N_ACTIONS), "cpu", 1)
+    for bad in (0, -1.0, float("nan"), float("inf"), True, "0.5"):
+        with pytest.raises(ValueError, match="episode_start_weight_scale must be a number > 0"):
+            PrioritizedSequenceReplayBuffer(100, *space, episode_start_fraction=0.5, episode_start_weight_scale=bad)
+    with pytest.raises(ValueError, match=r"episode_start_weight_scale=0.5 scales .* episode_start_fraction is 0"):
+        PrioritizedSequenceReplayBuffer(100, *space, episode_start_weight_scale=0.5)
+    env = make_flicker_env("CartPole-v1", seed=0)
+    kwargs = dict(FAST, policy_kwargs=SMALL, sequence_length=8, prioritized=True, seed=0)
+    starts = dict(episode_start_fraction=0.5, episode_start_weight_scale=0.5)
+    model = ADRQN("MlpLstmPolicy", env, replay_buffer_kwargs=starts, **kwargs)
+    assert model.replay_buffer.episode_start_weight_scale == 0.5
+    model.learn(300)
+    model.save_replay_buffer(tmp := tmp_path / "buffer")
+    # How start windows are weighed is the loading model's setting; a buffer saved before the setting loads with it.
+    default = ADRQN("MlpLstmPolicy", env, replay_buffer_kwargs=dict(episode_start_fraction=0.5), **kwargs)
+    default.load_replay_buffer(tmp)
+    assert default.replay_buffer.episode_start_weight_scale == 1.0
+    del vars(model.replay_buffer)["episode_start_weight_scale"]
+    model.save_replay_buffer(tmp)
+    again = ADRQN("MlpLstmPolicy", env, replay_buffer_kwargs=starts, **kwargs)
+    again.load_replay_buffer(tmp)
+    assert again.replay_buffer.episode_start_weight_scale == 0.5
+    with pytest.raises(ValueError, match=r"episode_start_weight_scale'\] weighs .* needs prioritized=True"):
+        ADRQN("MlpLstmPolicy", env, replay_buffer_kwargs=starts, **dict(kwargs, prioritized=False))

@@ -48,6 +48,7 @@ from sb3_adrqn.common.buffers import (
     check_episode_start_fraction,
     check_episode_start_length,
     check_episode_start_weight,
+    check_episode_start_weight_scale,
     upgrade_saved_attributes,
 )
 from sb3_adrqn.common.interrupts import deferred_sigint, handling_sigint
@@ -176,6 +177,7 @@ class ADRQN(DQN):
         (:class:`~sb3_adrqn.common.buffers.RecurrentSequenceReplayBuffer`; with a ``sequence_length`` as long as the
         episodes, whole episodes, for cues older than any window from a random start); with prioritised replay,
         ``episode_start_weight="mean"`` weighs those windows as the batch's prioritised ones on average instead of 1
+        and ``episode_start_weight_scale`` multiplies their weight
         (:class:`~sb3_adrqn.common.buffers.PrioritizedSequenceReplayBuffer`). A buffer loaded with
         ``load_replay_buffer`` samples as the loading model's ``replay_buffer_kwargs`` say.
     :param optimize_memory_usage: Accepted for SB3 compatibility and a no-op: the replay buffer always stores each
@@ -431,11 +433,12 @@ class ADRQN(DQN):
                     else "(pass prioritized=True, or leave replay_buffer_class out for uniform replay)"
                 )
             )
-        if "episode_start_weight" in self.replay_buffer_kwargs and not self.prioritized:
-            raise ValueError(
-                "replay_buffer_kwargs['episode_start_weight'] weighs the episode-start windows against prioritised "
-                "ones: it needs prioritized=True (with uniform replay every window weighs 1)"
-            )
+        for key in ("episode_start_weight", "episode_start_weight_scale"):
+            if key in self.replay_buffer_kwargs and not self.prioritized:
+                raise ValueError(
+                    f"replay_buffer_kwargs[{key!r}] weighs the episode-start windows against prioritised ones: it "
+                    "needs prioritized=True (with uniform replay every window weighs 1)"
+                )
         if self.prioritized:
             if self.replay_buffer_kwargs.get("alpha", self.priority_alpha) != self.priority_alpha:
                 raise ValueError("replay_buffer_kwargs['alpha'] contradicts priority_alpha")
@@ -912,6 +915,9 @@ class ADRQN(DQN):
         if isinstance(buffer, PrioritizedSequenceReplayBuffer):
             buffer.episode_start_weight = check_episode_start_weight(
                 self.replay_buffer_kwargs.get("episode_start_weight", "one")
+            )
+            buffer.episode_start_weight_scale = check_episode_start_weight_scale(
+                self.replay_buffer_kwargs.get("episode_start_weight_scale", 1.0), buffer.episode_start_fraction
             )
 
     # -- learning ------------------------------------------------------------------------------------------------

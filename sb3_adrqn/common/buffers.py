@@ -744,6 +744,25 @@ def check_episode_start_weight(value: Any) -> str:
     return str(value)
 
 
+def check_episode_start_weight_scale(value: Any, episode_start_fraction: float | str) -> float:
+    """
+    ``value`` as a float ``> 0``; else a ``ValueError`` that names the problem (also for a scale other than 1 given
+    without windows from episode starts, which alone it weighs).
+
+    :param value: A given ``episode_start_weight_scale``.
+    :param episode_start_fraction: The buffer's ``episode_start_fraction`` (checked).
+    :return: ``value`` as a float.
+    """
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.number)) or not 0 < value < np.inf:
+        raise ValueError(f"episode_start_weight_scale must be a number > 0, got {value!r}")
+    if value != 1 and episode_start_fraction == 0:
+        raise ValueError(
+            f"episode_start_weight_scale={value!r} scales the weight of the windows from episode starts, but "
+            "episode_start_fraction is 0 (none is drawn): give episode_start_fraction too"
+        )
+    return float(value)
+
+
 def _get(obs: Any, key: str | None) -> Any:
     return obs if key is None else obs[key]
 
@@ -765,8 +784,10 @@ class PrioritizedSequenceReplayBuffer(RecurrentSequenceReplayBuffer):
     (docs/results.md measures 0.75 of it at half the batch); ``"mean"`` gives them the mean weight of the batch's
     prioritised windows, so that each part of the batch weighs in proportion to its share; with an
     ``episode_start_length`` of their own, scaled by ``sequence_length / episode_start_length``, so that a longer
-    window weighs as one of the others in all (the loss sums over steps). Their priorities are given back like every
-    other window's.
+    window weighs as one of the others in all (the loss sums over steps). ``episode_start_weight_scale`` multiplies
+    their weight after that (a 32-step window's gradient, summed over more steps of backpropagation through time, is
+    about twice that of a 10-step window of the same weight: docs/results.md). Their priorities are given back like
+    every other window's.
 
     Everything else (windows, masks, terminal observations, stored states) is as in
     :class:`RecurrentSequenceReplayBuffer`.
@@ -775,11 +796,19 @@ class PrioritizedSequenceReplayBuffer(RecurrentSequenceReplayBuffer):
     :param eps: Added to every priority, so that no stored window becomes impossible to sample.
     :param episode_start_weight: The importance-sampling weight of the episode-start windows: ``"one"`` or
         ``"mean"`` (the batch's mean prioritised weight), see above.
+    :param episode_start_weight_scale: A factor ``> 0`` on the episode-start windows' weight (1: none; another value
+        needs ``episode_start_fraction``).
     :param kwargs: The arguments of :class:`RecurrentSequenceReplayBuffer`.
     """
 
     def __init__(
-        self, *args: Any, alpha: float = 0.6, eps: float = 1e-6, episode_start_weight: str = "one", **kwargs: Any
+        self,
+        *args: Any,
+        alpha: float = 0.6,
+        eps: float = 1e-6,
+        episode_start_weight: str = "one",
+        episode_start_weight_scale: float = 1.0,
+        **kwargs: Any,
     ) -> None:
         super().__init__(*args, **kwargs)
         if not alpha >= 0:
@@ -789,6 +818,9 @@ class PrioritizedSequenceReplayBuffer(RecurrentSequenceReplayBuffer):
         self.alpha = float(alpha)
         self.eps = float(eps)
         self.episode_start_weight = check_episode_start_weight(episode_start_weight)
+        self.episode_start_weight_scale = check_episode_start_weight_scale(
+            episode_start_weight_scale, self.episode_start_fraction
+        )
         self.max_priority = 1.0
         self.priorities = SumTree(self.buffer_size * self.n_envs)
 
@@ -826,6 +858,7 @@ class PrioritizedSequenceReplayBuffer(RecurrentSequenceReplayBuffer):
                 weights[: firsts.size] = weights[firsts.size :].mean()
                 if self._separate_starts(firsts.size, batch_size):  # longer windows: each weighs as one of the others
                     weights[: firsts.size] *= self.sequence_length / self.start_window_length
+        weights[: firsts.size] *= self.episode_start_weight_scale
         starts, env_indices = np.divmod(indices, self.n_envs)
         samples = self._windows_of(starts, env_indices, firsts.size, env)
         if samples.episode_starts is None:
