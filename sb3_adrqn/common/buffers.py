@@ -785,8 +785,8 @@ class PrioritizedSequenceReplayBuffer(RecurrentSequenceReplayBuffer):
     prioritised windows, so that each part of the batch weighs in proportion to its share; with an
     ``episode_start_length`` of their own, scaled by ``sequence_length / episode_start_length``, so that a longer
     window weighs as one of the others in all (the loss sums over steps). ``episode_start_weight_scale`` multiplies
-    their weight after that (a 32-step window's gradient, summed over more steps of backpropagation through time, is
-    about twice that of a 10-step window of the same weight: docs/results.md). Their priorities are given back like
+    their weight after that (a 32-step start window's gradient is about twice that of a 10-step window of the same
+    weight, mostly from its first steps: docs/results.md). Their priorities are given back like
     every other window's.
 
     Everything else (windows, masks, terminal observations, stored states) is as in
