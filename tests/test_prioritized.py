@@ -169,18 +169,31 @@ def test_episode_start_windows_beside_prioritised_ones():
     assert long.sample(8).weights.shape == (8,)
 
 
-def weighed_pair(size, n_envs, steps, max_len, priorities, fill_seed, **kwargs):
-    """Two prioritised buffers, episode_start_weight "one" and "mean", holding the same steps and priorities."""
+def weighed_pair(
+    size, n_envs, steps, max_len, priorities, fill_seed, setting="episode_start_weight", values=("one", "mean"), **kwargs
+):
+    """Prioritised buffers, one per value of ``setting`` (episode_start_weight "one" and "mean" by default), holding the
+    same steps and priorities."""
     buffers = {
-        weight: PrioritizedSequenceReplayBuffer(
-            size, OBS_SPACE, spaces.Discrete(N_ACTIONS), "cpu", n_envs, episode_start_weight=weight, **kwargs
+        value: PrioritizedSequenceReplayBuffer(
+            size, OBS_SPACE, spaces.Discrete(N_ACTIONS), "cpu", n_envs, **{setting: value}, **kwargs
         )
-        for weight in ("one", "mean")
+        for value in values
     }
     for buffer in buffers.values():
         fill(buffer, n_envs, steps, np.random.default_rng(fill_seed), max_len=max_len)
         buffer.update_priorities(np.arange(len(priorities)), priorities)
     return buffers
+
+
+def same_draws(buffers, rng, batch_size, beta):
+    """One batch from each of ``buffers`` (by the same key), drawn with the same numpy seed, taken from ``rng``."""
+    seed = int(rng.integers(1 << 30))
+    samples = {}
+    for key, buffer in buffers.items():
+        np.random.seed(seed)
+        samples[key] = buffer.sample(batch_size, beta=beta)
+    return samples
 
 
 def test_episode_start_weight_mean_weighs_the_start_windows_as_the_prioritised_ones_on_average():
@@ -190,11 +203,7 @@ def test_episode_start_weight_mean_weighs_the_start_windows_as_the_prioritised_o
     kwargs = dict(sequence_length=5, alpha=1.0, episode_start_fraction=0.5)
     buffers = weighed_pair(100, 2, 40, 12, rng.random(80) * 10, 6, **kwargs)
     for _ in range(20):
-        seed = int(rng.integers(1 << 30))
-        samples = {}
-        for weight, buffer in buffers.items():
-            np.random.seed(seed)
-            samples[weight] = buffer.sample(16, beta=0.8)
+        samples = same_draws(buffers, rng, 16, 0.8)
         np.testing.assert_array_equal(samples["one"].indices, samples["mean"].indices)  # the same windows
         one, mean = samples["one"].weights.numpy(), samples["mean"].weights.numpy()
         np.testing.assert_array_equal(one[:8], 1.0)
@@ -403,11 +412,7 @@ def test_episode_start_weight_mean_with_longer_start_windows_weighs_each_as_one_
     buffers = weighed_pair(400, 1, 399, 200, rng.random(400) * 10, 9, **kwargs)  # long episodes: whole windows
     whole = 0
     for _ in range(10):
-        seed = int(rng.integers(1 << 30))
-        samples = {}
-        for weight, buffer in buffers.items():
-            np.random.seed(seed)
-            samples[weight] = buffer.sample(16, beta=0.8)
+        samples = same_draws(buffers, rng, 16, 0.8)
         one, mean = samples["one"], samples["mean"]
         np.testing.assert_array_equal(one.episode_starts.weights.numpy(), 1.0)
         np.testing.assert_array_equal(mean.weights.numpy(), one.weights.numpy())  # the other windows: unchanged
@@ -425,21 +430,10 @@ def test_episode_start_weight_scale_multiplies_only_the_start_windows_weight():
     rng = np.random.default_rng(11)
     for weight, lengths in (("one", {}), ("mean", {}), ("mean", dict(episode_start_length=16))):
         kwargs = dict(sequence_length=4, alpha=1.0, episode_start_fraction=0.25, episode_start_weight=weight, **lengths)
-        priorities = rng.random(400) * 10
-        buffers = {}
-        for scale in (1.0, 0.4):
-            buffer = PrioritizedSequenceReplayBuffer(
-                400, OBS_SPACE, spaces.Discrete(N_ACTIONS), "cpu", 1, episode_start_weight_scale=scale, **kwargs
-            )
-            fill(buffer, 1, 399, np.random.default_rng(12), max_len=60)
-            buffer.update_priorities(np.arange(400), priorities)
-            buffers[scale] = buffer
+        scales = dict(setting="episode_start_weight_scale", values=(1.0, 0.4))
+        buffers = weighed_pair(400, 1, 399, 60, rng.random(400) * 10, 12, **scales, **kwargs)
         for _ in range(5):
-            seed = int(rng.integers(1 << 30))
-            samples = {}
-            for scale, buffer in buffers.items():
-                np.random.seed(seed)
-                samples[scale] = buffer.sample(16, beta=0.8)
+            samples = same_draws(buffers, rng, 16, 0.8)
             plain, scaled = samples[1.0], samples[0.4]
             starts = [sample.episode_starts if lengths else sample for sample in (plain, scaled)]
             n_first = starts[0].weights.shape[0] if lengths else 4

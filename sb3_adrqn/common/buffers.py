@@ -699,6 +699,13 @@ def check_episode_start_draw(value: Any, episode_start_fraction: float | str) ->
     return str(value)
 
 
+def _positive_number(name: str, value: Any) -> float:
+    """``value`` as a float if it is a finite number ``> 0`` (not a bool), else a ``ValueError`` that names ``name``."""
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.number)) or not 0 < value < np.inf:
+        raise ValueError(f"{name} must be a number > 0, got {value!r}")
+    return float(value)
+
+
 def check_auto_start(horizon: Any, scale: Any, episode_start_fraction: float | str) -> tuple[int | None, float]:
     """
     ``auto_start_horizon`` as an int ``>= 1`` or ``None`` and ``auto_start_scale`` as a float ``> 0``; else a
@@ -712,8 +719,7 @@ def check_auto_start(horizon: Any, scale: Any, episode_start_fraction: float | s
     """
     if horizon is not None and (isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) or horizon < 1):
         raise ValueError(f"auto_start_horizon must be an integer >= 1 (transitions) or None, got {horizon!r}")
-    if isinstance(scale, bool) or not isinstance(scale, (int, float, np.number)) or not 0 < scale < np.inf:
-        raise ValueError(f"auto_start_scale must be a number > 0, got {scale!r}")
+    scale = _positive_number("auto_start_scale", scale)
     given = [
         name
         for name, value, default in (("auto_start_horizon", horizon, None), ("auto_start_scale", scale, 1.0))
@@ -753,14 +759,13 @@ def check_episode_start_weight_scale(value: Any, episode_start_fraction: float |
     :param episode_start_fraction: The buffer's ``episode_start_fraction`` (checked).
     :return: ``value`` as a float.
     """
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.number)) or not 0 < value < np.inf:
-        raise ValueError(f"episode_start_weight_scale must be a number > 0, got {value!r}")
-    if value != 1 and episode_start_fraction == 0:
+    scale = _positive_number("episode_start_weight_scale", value)
+    if scale != 1 and episode_start_fraction == 0:
         raise ValueError(
             f"episode_start_weight_scale={value!r} scales the weight of the windows from episode starts, but "
             "episode_start_fraction is 0 (none is drawn): give episode_start_fraction too"
         )
-    return float(value)
+    return scale
 
 
 def _get(obs: Any, key: str | None) -> Any:
@@ -786,8 +791,7 @@ class PrioritizedSequenceReplayBuffer(RecurrentSequenceReplayBuffer):
     ``episode_start_length`` of their own, scaled by ``sequence_length / episode_start_length``, so that a longer
     window weighs as one of the others in all (the loss sums over steps). ``episode_start_weight_scale`` multiplies
     their weight after that (a 32-step start window's gradient is about twice that of a 10-step window of the same
-    weight, mostly from its first steps: docs/results.md). Their priorities are given back like
-    every other window's.
+    weight, mostly from its first steps: docs/results.md). Their priorities are given back like every other window's.
 
     Everything else (windows, masks, terminal observations, stored states) is as in
     :class:`RecurrentSequenceReplayBuffer`.
