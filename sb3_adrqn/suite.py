@@ -936,6 +936,18 @@ SINCE_PRIORITIZED: tuple[Algo, ...] = (
             "episode_start_weight_scale": 0.45,
         },
     ),
+    ADRQN_LONG_RECENT_AUTO_MEAN.variant(
+        "adrqn_long_recent_auto_head_mean",
+        "`adrqn_long_recent_auto_mean` with the first 10 steps of each 32-step start window weighed by 0.3 "
+        "(`episode_start_head_scale=0.3`) and its steps 10-31 as before: on flickering CartPole the start windows' "
+        "first 10 steps pulled 3.4-4.2 times as hard as three other windows of the same weight, their later steps "
+        "1.1-1.6 times, and the T-maze's junction lies 20 or more steps after its cue; previous action through "
+        "`PrevActionWrapper`",
+        replay_buffer_kwargs={
+            **ADRQN_LONG_RECENT_AUTO_MEAN.kwargs["replay_buffer_kwargs"],
+            "episode_start_head_scale": 0.3,
+        },
+    ),
     ADRQN_DEFAULTS.variant(
         "adrqn_long_starts5_mean",
         "`adrqn_long_starts25_mean` with a twentieth of each batch from episode starts throughout (`replay_buffer_kwargs="

@@ -39,6 +39,7 @@ def test_sum_tree_sums_and_proportional_search():
     # Stratified sampling of a batch follows the priorities too.
     counts = np.bincount(np.concatenate([tree.sample(64) for _ in range(2000)]), minlength=13)
     np.testing.assert_allclose(counts / counts.sum(), values / values.sum(), atol=0.005)
+    assert tree.sample(0).shape == (0,)  # none to draw (a batch of episode-start windows only)
 
 
 def test_sum_tree_few_leaf_updates_are_the_vectorised_ones_bit_for_bit(monkeypatch):
@@ -167,6 +168,14 @@ def test_episode_start_windows_beside_prioritised_ones():
     fill(long, 1, 80, rng, max_len=10_000)
     assert long.full and long.episode_start_indices().size == 0
     assert long.sample(8).weights.shape == (8,)
+    # A batch of episode-start windows only (episode_start_fraction=1): none drawn by priority, all weigh 1.
+    every = PrioritizedSequenceReplayBuffer(
+        100, OBS_SPACE, spaces.Discrete(N_ACTIONS), "cpu", 2, sequence_length=5, episode_start_fraction=1.0
+    )
+    heads = fill(every, 2, 40, rng, max_len=12)
+    samples = every.sample(8, beta=0.5)
+    check_windows(samples, 5, heads)
+    assert set(samples.indices) <= set(every.episode_start_indices()) and th.equal(samples.weights, th.ones(8))
 
 
 def weighed_pair(
@@ -333,11 +342,13 @@ def test_prioritized_argument_errors():
         ADRQN("MlpLstmPolicy", env, prioritized=True, priority_eta=float("nan"))
 
 
-def test_long_episode_start_windows_train_beside_the_others_and_get_their_priorities_back(tmp_path):
+@pytest.mark.parametrize("head_scale", [1.0, 0.3])
+def test_long_episode_start_windows_train_beside_the_others_and_get_their_priorities_back(tmp_path, head_scale):
     # replay_buffer_kwargs=dict(episode_start_length=...): each update unrolls the two parts of its batch at their own
-    # lengths; the loss is the weighted TD loss over the real steps of both; every window gets its priority back.
+    # lengths; the loss is the weighted TD loss over the real steps of both (with episode_start_head_scale, the start
+    # windows' first sequence_length steps weighed by it); every window gets its priority back.
     env = make_flicker_env("CartPole-v1", seed=0)
-    starts = dict(episode_start_fraction=0.5, episode_start_length=12)
+    starts = dict(episode_start_fraction=0.5, episode_start_length=12, episode_start_head_scale=head_scale)
     kwargs = dict(FAST, policy_kwargs=SMALL, sequence_length=4, prioritized=True, seed=0, replay_buffer_kwargs=starts)
     model = ADRQN("MlpLstmPolicy", env, **kwargs)
     model.learn(300)
@@ -353,13 +364,15 @@ def test_long_episode_start_windows_train_beside_the_others_and_get_their_priori
     model.learning_rate, model.lr_schedule = 0.0, lambda _: 0.0
     model.train(1, 8)
     total, n_real = 0.0, 0.0
+    head = th.ones(12)
+    head[:4] = head_scale
     with th.no_grad():
-        for part in (main, first):
+        for part, steps in ((main, th.ones(4)), (first, head)):
             online = model.q_net.q_values_batch(part, include_next=False)
             target = model._td_target(part, online)
             current = online.gather(2, part.actions.unsqueeze(-1)).squeeze(-1)
             huber = th.nn.functional.smooth_l1_loss(current, target, reduction="none")
-            total += float((huber * part.mask * part.weights[:, None]).sum())
+            total += float((huber * part.mask * part.weights[:, None] * steps).sum())
             n_real += float(part.mask.sum())
     assert model.logger.name_to_value["train/loss"] == pytest.approx(total / n_real, rel=1e-5)
     ((indices, priorities),) = given
@@ -469,4 +482,68 @@ def test_episode_start_weight_scale_is_checked_reaches_the_buffer_and_a_loaded_o
     again.load_replay_buffer(tmp)
     assert again.replay_buffer.episode_start_weight_scale == 0.5
     with pytest.raises(ValueError, match=r"episode_start_weight_scale'\] weighs .* needs prioritized=True"):
+        ADRQN("MlpLstmPolicy", env, replay_buffer_kwargs=starts, **dict(kwargs, prioritized=False))
+
+
+def test_episode_start_head_scale_weighs_only_the_first_steps_of_the_longer_start_windows():
+    # episode_start_head_scale=k: each trained step of a longer episode-start window weighs its window's weight, times
+    # k for its first sequence_length steps (the episode beginnings); the later steps, the other windows, the windows
+    # drawn and their weights do not change. A batch of start windows only is weighed the same way.
+    rng = np.random.default_rng(12)
+    for fraction, weight in ((0.25, "one"), (0.25, "mean"), (1.0, "one")):
+        kwargs = dict(
+            sequence_length=4, alpha=1.0, episode_start_fraction=fraction, episode_start_length=16, episode_start_weight=weight
+        )
+        heads = dict(setting="episode_start_head_scale", values=(1.0, 0.25))
+        buffers = weighed_pair(400, 1, 399, 60, rng.random(400) * 10, 13, **heads, **kwargs)
+        for _ in range(5):
+            samples = same_draws(buffers, rng, 16, 0.8)
+            plain, scaled = samples[1.0], samples[0.25]
+            np.testing.assert_array_equal(plain.indices, scaled.indices)  # the same windows
+            np.testing.assert_array_equal(scaled.weights.numpy(), plain.weights.numpy())
+            starts = [sample if fraction == 1.0 else sample.episode_starts for sample in (plain, scaled)]
+            np.testing.assert_array_equal(starts[1].weights.numpy(), starts[0].weights.numpy())
+            assert starts[0].step_weights is None and th.equal(
+                starts[0].loss_weights(), starts[0].weights[:, None].expand(-1, 16)
+            )
+            expected = starts[0].weights.numpy()[:, None] * np.r_[np.full(4, 0.25), np.ones(12)]
+            np.testing.assert_allclose(starts[1].loss_weights().numpy(), expected, rtol=1e-6)
+            if fraction < 1.0:  # the 10-step (here 4-step) windows beside them: their window weight on every step
+                assert scaled.step_weights is None
+                np.testing.assert_array_equal(scaled.loss_weights().numpy(), np.repeat(plain.weights.numpy()[:, None], 4, 1))
+
+
+def test_episode_start_head_scale_is_checked_reaches_the_buffer_and_a_loaded_one(tmp_path):
+    space = (OBS_SPACE, spaces.Discrete(N_ACTIONS), "cpu", 1)
+    longer = dict(sequence_length=4, episode_start_fraction=0.5, episode_start_length=12)
+    for bad in (0, -1.0, float("nan"), float("inf"), True, "0.5"):
+        with pytest.raises(ValueError, match="episode_start_head_scale must be a number > 0"):
+            PrioritizedSequenceReplayBuffer(100, *space, **longer, episode_start_head_scale=bad)
+    with pytest.raises(ValueError, match=r"episode_start_head_scale=0.5 weighs .* episode_start_fraction is 0"):
+        PrioritizedSequenceReplayBuffer(100, *space, sequence_length=4, episode_start_head_scale=0.5)
+    for same in (None, 4, 3):  # start windows no longer than the others: no later steps to keep
+        with pytest.raises(ValueError, match=r"episode_start_head_scale=0.5 weighs .* give an episode_start_length > 4"):
+            PrioritizedSequenceReplayBuffer(
+                100, *space, **dict(longer, episode_start_length=same), episode_start_head_scale=0.5
+            )
+    assert PrioritizedSequenceReplayBuffer(100, *space, **longer).episode_start_head_scale == 1.0
+    env = make_flicker_env("CartPole-v1", seed=0)
+    kwargs = dict(FAST, policy_kwargs=SMALL, sequence_length=4, prioritized=True, seed=0)
+    starts = dict(episode_start_fraction=0.5, episode_start_length=12, episode_start_head_scale=0.5)
+    model = ADRQN("MlpLstmPolicy", env, replay_buffer_kwargs=starts, **kwargs)
+    assert model.replay_buffer.episode_start_head_scale == 0.5
+    model.learn(300)
+    assert model.replay_buffer.sample(8, beta=1.0).episode_starts.step_weights.tolist() == [0.5] * 4 + [1.0] * 8
+    model.save_replay_buffer(tmp := tmp_path / "buffer")
+    # How start windows are weighed is the loading model's setting; a buffer saved before the setting loads with it.
+    default = ADRQN("MlpLstmPolicy", env, replay_buffer_kwargs=dict(starts, episode_start_head_scale=1.0), **kwargs)
+    default.load_replay_buffer(tmp)
+    assert default.replay_buffer.episode_start_head_scale == 1.0
+    assert default.replay_buffer.sample(8, beta=1.0).episode_starts.step_weights is None
+    del vars(model.replay_buffer)["episode_start_head_scale"]
+    model.save_replay_buffer(tmp)
+    again = ADRQN("MlpLstmPolicy", env, replay_buffer_kwargs=starts, **kwargs)
+    again.load_replay_buffer(tmp)
+    assert again.replay_buffer.episode_start_head_scale == 0.5
+    with pytest.raises(ValueError, match=r"episode_start_head_scale'\] weighs .* needs prioritized=True"):
         ADRQN("MlpLstmPolicy", env, replay_buffer_kwargs=starts, **dict(kwargs, prioritized=False))

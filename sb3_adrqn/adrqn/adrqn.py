@@ -46,6 +46,7 @@ from sb3_adrqn.common.buffers import (
     check_auto_start,
     check_episode_start_draw,
     check_episode_start_fraction,
+    check_episode_start_head_scale,
     check_episode_start_length,
     check_episode_start_weight,
     check_episode_start_weight_scale,
@@ -177,7 +178,8 @@ class ADRQN(DQN):
         (:class:`~sb3_adrqn.common.buffers.RecurrentSequenceReplayBuffer`; with a ``sequence_length`` as long as the
         episodes, whole episodes, for cues older than any window from a random start); with prioritised replay,
         ``episode_start_weight="mean"`` weighs those windows as the batch's prioritised ones on average instead of 1
-        and ``episode_start_weight_scale`` multiplies their weight
+        and ``episode_start_weight_scale`` multiplies their weight, ``episode_start_head_scale`` only that of their
+        first ``sequence_length`` steps when they are longer
         (:class:`~sb3_adrqn.common.buffers.PrioritizedSequenceReplayBuffer`). A buffer loaded with
         ``load_replay_buffer`` samples as the loading model's ``replay_buffer_kwargs`` say.
     :param optimize_memory_usage: Accepted for SB3 compatibility and a no-op: the replay buffer always stores each
@@ -433,7 +435,7 @@ class ADRQN(DQN):
                     else "(pass prioritized=True, or leave replay_buffer_class out for uniform replay)"
                 )
             )
-        for key in ("episode_start_weight", "episode_start_weight_scale"):
+        for key in ("episode_start_weight", "episode_start_weight_scale", "episode_start_head_scale"):
             if key in self.replay_buffer_kwargs and not self.prioritized:
                 raise ValueError(
                     f"replay_buffer_kwargs[{key!r}] weighs the episode-start windows against prioritised ones: it "
@@ -919,6 +921,12 @@ class ADRQN(DQN):
             buffer.episode_start_weight_scale = check_episode_start_weight_scale(
                 self.replay_buffer_kwargs.get("episode_start_weight_scale", 1.0), buffer.episode_start_fraction
             )
+            buffer.episode_start_head_scale = check_episode_start_head_scale(
+                self.replay_buffer_kwargs.get("episode_start_head_scale", 1.0),
+                buffer.episode_start_fraction,
+                buffer.sequence_length,
+                buffer.start_window_length,
+            )
 
     # -- learning ------------------------------------------------------------------------------------------------
     def train(self, gradient_steps: int, batch_size: int = 32) -> None:
@@ -967,7 +975,7 @@ class ADRQN(DQN):
         with th.no_grad():
             target_q = self._td_target(batch, online_q)
         current_q = online_q[:, : batch.actions.shape[1]].gather(2, batch.actions.unsqueeze(-1)).squeeze(-1)
-        weighted = (self._td_loss(current_q, target_q) * batch.mask * batch.weights[:, None]).sum()
+        weighted = (self._td_loss(current_q, target_q) * batch.mask * batch.loss_weights()).sum()
         detached = current_q.detach()
         return weighted, detached - target_q, (detached * batch.mask).sum()
 

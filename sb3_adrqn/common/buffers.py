@@ -768,6 +768,35 @@ def check_episode_start_weight_scale(value: Any, episode_start_fraction: float |
     return scale
 
 
+def check_episode_start_head_scale(
+    value: Any, episode_start_fraction: float | str, sequence_length: int, start_window_length: int
+) -> float:
+    """
+    ``value`` as a float ``> 0``; else a ``ValueError`` that names the problem (also for a scale other than 1 given
+    without episode-start windows longer than ``sequence_length``, whose first ``sequence_length`` steps alone it
+    weighs).
+
+    :param value: A given ``episode_start_head_scale``.
+    :param episode_start_fraction: The buffer's ``episode_start_fraction`` (checked).
+    :param sequence_length: The buffer's ``sequence_length``.
+    :param start_window_length: The trained steps of its episode-start windows (``episode_start_length`` or
+        ``sequence_length``, checked).
+    :return: ``value`` as a float.
+    """
+    scale = _positive_number("episode_start_head_scale", value)
+    if scale != 1 and start_window_length <= sequence_length:
+        why = (
+            "episode_start_fraction is 0 (none is drawn): give episode_start_fraction and an episode_start_length too"
+            if episode_start_fraction == 0
+            else f"they are {start_window_length} steps long: give an episode_start_length > {sequence_length}"
+        )
+        raise ValueError(
+            f"episode_start_head_scale={value!r} weighs the first sequence_length={sequence_length} steps of the "
+            f"longer windows from episode starts, but {why}"
+        )
+    return scale
+
+
 def _get(obs: Any, key: str | None) -> Any:
     return obs if key is None else obs[key]
 
@@ -791,7 +820,9 @@ class PrioritizedSequenceReplayBuffer(RecurrentSequenceReplayBuffer):
     ``episode_start_length`` of their own, scaled by ``sequence_length / episode_start_length``, so that a longer
     window weighs as one of the others in all (the loss sums over steps). ``episode_start_weight_scale`` multiplies
     their weight after that (a 32-step start window's gradient is about twice that of a 10-step window of the same
-    weight, mostly from its first steps: docs/results.md). Their priorities are given back like every other window's.
+    weight, mostly from its first steps: docs/results.md), and ``episode_start_head_scale`` the weight of only their
+    first ``sequence_length`` steps, the episode beginnings, when they are longer (the later steps, which only the
+    longer windows train, keep it). Their priorities are given back like every other window's.
 
     Everything else (windows, masks, terminal observations, stored states) is as in
     :class:`RecurrentSequenceReplayBuffer`.
@@ -802,6 +833,8 @@ class PrioritizedSequenceReplayBuffer(RecurrentSequenceReplayBuffer):
         ``"mean"`` (the batch's mean prioritised weight), see above.
     :param episode_start_weight_scale: A factor ``> 0`` on the episode-start windows' weight (1: none; another value
         needs ``episode_start_fraction``).
+    :param episode_start_head_scale: A factor ``> 0`` on the weight of the first ``sequence_length`` steps of the
+        episode-start windows (1: none; another value needs an ``episode_start_length > sequence_length``).
     :param kwargs: The arguments of :class:`RecurrentSequenceReplayBuffer`.
     """
 
@@ -812,6 +845,7 @@ class PrioritizedSequenceReplayBuffer(RecurrentSequenceReplayBuffer):
         eps: float = 1e-6,
         episode_start_weight: str = "one",
         episode_start_weight_scale: float = 1.0,
+        episode_start_head_scale: float = 1.0,
         **kwargs: Any,
     ) -> None:
         super().__init__(*args, **kwargs)
@@ -824,6 +858,9 @@ class PrioritizedSequenceReplayBuffer(RecurrentSequenceReplayBuffer):
         self.episode_start_weight = check_episode_start_weight(episode_start_weight)
         self.episode_start_weight_scale = check_episode_start_weight_scale(
             episode_start_weight_scale, self.episode_start_fraction
+        )
+        self.episode_start_head_scale = check_episode_start_head_scale(
+            episode_start_head_scale, self.episode_start_fraction, self.sequence_length, self.start_window_length
         )
         self.max_priority = 1.0
         self.priorities = SumTree(self.buffer_size * self.n_envs)
@@ -866,14 +903,30 @@ class PrioritizedSequenceReplayBuffer(RecurrentSequenceReplayBuffer):
         starts, env_indices = np.divmod(indices, self.n_envs)
         samples = self._windows_of(starts, env_indices, firsts.size, env)
         if samples.episode_starts is None:
-            return samples._replace(weights=self.to_torch(weights.astype(np.float32)), indices=indices)
+            all_starts = firsts.size == batch_size and self._starts_have_own_length
+            return samples._replace(
+                weights=self.to_torch(weights.astype(np.float32)),
+                indices=indices,
+                step_weights=self._start_step_weights() if all_starts else None,
+            )
         n_first = firsts.size
         first = samples.episode_starts._replace(
-            weights=self.to_torch(weights[:n_first].astype(np.float32)), indices=indices[:n_first]
+            weights=self.to_torch(weights[:n_first].astype(np.float32)),
+            indices=indices[:n_first],
+            step_weights=self._start_step_weights(),
         )
         return samples._replace(
             weights=self.to_torch(weights[n_first:].astype(np.float32)), indices=indices[n_first:], episode_starts=first
         )
+
+    def _start_step_weights(self) -> th.Tensor | None:
+        """The per-step factors ``[episode_start_length]`` of the longer episode-start windows: ``episode_start_head_scale``
+        on their first ``sequence_length`` steps, 1 on the rest; ``None`` without a head scale."""
+        if self.episode_start_head_scale == 1:
+            return None
+        factors = np.ones(self.start_window_length, dtype=np.float32)
+        factors[: self.sequence_length] = self.episode_start_head_scale
+        return self.to_torch(factors)
 
     def reset_priorities(self) -> None:
         """Give every stored start the largest priority so far (as new transitions get) and the rest none."""

@@ -111,6 +111,8 @@ class SumTree:
         :param rng: Random generator (default: NumPy's global one, which SB3 seeds).
         :return: Leaf indices ``[batch_size]``.
         """
+        if batch_size == 0:  # a batch of episode-start windows only draws none by priority
+            return np.zeros(0, dtype=np.int64)
         total = self.total
         if not total > 0:
             raise ValueError("Cannot sample from a SumTree whose leaves are all zero")

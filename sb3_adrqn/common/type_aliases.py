@@ -45,6 +45,8 @@ class SequenceBatch(NamedTuple):
         buffer's ``episode_start_length``): a batch of their own, ``[B_s, L_s, ...]``, without burn-in (they begin at
         the episode's first step); ``None`` when every window is in this batch. Its ``indices`` follow this batch's
         in :meth:`parts` order.
+    :param step_weights: A factor on the loss weight of each trained step, ``[L]`` (the same for every window of the
+        batch); ``None``: 1 (see :meth:`loss_weights`).
     """
 
     burn_in_observations: th.Tensor | TensorDict | None
@@ -59,10 +61,17 @@ class SequenceBatch(NamedTuple):
     indices: np.ndarray | None
     # Optional[...]: NamedTuple evaluates its annotations, and the class is not defined yet here.
     episode_starts: Optional["SequenceBatch"] = None  # noqa: UP045
+    step_weights: th.Tensor | None = None
 
     def parts(self) -> tuple["SequenceBatch", ...]:
         """The batches to unroll, each of one window length: this one, then :attr:`episode_starts` if it has them."""
         return (self,) if self.episode_starts is None else (self, self.episode_starts)
+
+    def loss_weights(self) -> th.Tensor:
+        """The weight of each trained step's TD loss, ``[B, L]``: its window's :attr:`weights` times the step's
+        :attr:`step_weights` (the mask, applied apart, leaves out the padding)."""
+        weights = self.weights[:, None].expand_as(self.mask)
+        return weights if self.step_weights is None else weights * self.step_weights
 
 
 #: The name of :class:`SequenceBatch` before it separated the burn-in part (kept for imports).
