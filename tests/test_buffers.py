@@ -7,7 +7,8 @@ from gymnasium import spaces
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from sb3_adrqn.common.buffers import RecurrentSequenceReplayBuffer
+from sb3_adrqn.common.buffers import PrioritizedSequenceReplayBuffer, RecurrentSequenceReplayBuffer
+from sb3_adrqn.common.type_aliases import SequenceBatch
 
 OBS_SPACE = spaces.Box(-np.inf, np.inf, shape=(4,), dtype=np.float32)  # [env, episode, step, terminal flag]
 N_ACTIONS = 3
@@ -167,6 +168,57 @@ def test_burn_in_stored_state_is_taken_at_the_first_real_step():
     rows = np.arange(len(first))
     np.testing.assert_array_equal(samples.start_states[0].numpy()[0, :, 0], window[rows, first, 1])
     np.testing.assert_array_equal(samples.start_states[1].numpy()[0, :, 0], window[rows, first, 2])
+
+
+def test_select_takes_whole_windows_of_a_batch():
+    # SequenceBatch.select(idx): the windows idx with every part of each (burn-in and its lengths, trained steps, stored
+    # start state, weight, index), in the order given, repeats allowed; the episode-start part is left out.
+    rng = np.random.default_rng(5)
+    np.random.seed(5)
+    buffer = PrioritizedSequenceReplayBuffer(
+        120,
+        OBS_SPACE,
+        spaces.Discrete(N_ACTIONS),
+        "cpu",
+        2,
+        sequence_length=3,
+        burn_in=2,
+        stored_state=True,
+        episode_start_fraction=0.25,
+        episode_start_length=6,
+    )
+    original_add = buffer.add
+
+    def add(obs, *args):
+        buffer.set_acting_states((obs[None, :, 1:2], obs[None, :, 2:3]))
+        return original_add(obs, *args)
+
+    buffer.add = add
+    fill(buffer, 2, 50, rng, max_len=9)
+    batch = buffer.sample(16, beta=0.5)
+    assert batch.episode_starts is not None
+    idx = th.tensor([7, 0, 7, 3])
+    chosen = batch.select(idx)
+    assert chosen.episode_starts is None
+    for name in ("burn_in_observations", "burn_in_lengths", "observations", "actions", "rewards", "dones", "mask", "weights"):
+        assert th.equal(getattr(chosen, name), getattr(batch, name)[idx]), name
+    for mine, theirs in zip(chosen.start_states, batch.start_states, strict=True):
+        assert th.equal(mine, theirs[:, idx])
+    np.testing.assert_array_equal(chosen.indices, batch.indices[[7, 0, 7, 3]])
+    whole = batch.select(th.arange(12))
+    for name in SequenceBatch._fields:
+        if name not in ("start_states", "indices", "episode_starts", "step_weights"):
+            assert th.equal(getattr(whole, name), getattr(batch, name)), name
+    # Dict observations: each key's windows.
+    space = spaces.Dict({"x": OBS_SPACE, "prev": spaces.Discrete(N_ACTIONS)})
+    dict_buffer = RecurrentSequenceReplayBuffer(120, space, spaces.Discrete(N_ACTIONS), "cpu", 2, sequence_length=3, burn_in=2)
+    fill(dict_buffer, 2, 50, rng, max_len=9, dict_obs=True)
+    dict_batch = dict_buffer.sample(8)
+    picked = dict_batch.select(th.tensor([5, 1]))
+    for key in ("x", "prev"):
+        assert th.equal(picked.observations[key], dict_batch.observations[key][[5, 1]])
+        assert th.equal(picked.burn_in_observations[key], dict_batch.burn_in_observations[key][[5, 1]])
+    assert picked.indices is None and picked.start_states is None
 
 
 def test_terminal_vs_timeout_and_terminal_observation():

@@ -1,6 +1,6 @@
 """Named tuples and aliases shared by the buffer, the policy and the algorithm."""
 
-from typing import NamedTuple, Optional
+from typing import Any, NamedTuple, Optional
 
 import numpy as np
 import torch as th
@@ -66,6 +66,34 @@ class SequenceBatch(NamedTuple):
     def parts(self) -> tuple["SequenceBatch", ...]:
         """The batches to unroll, each of one window length: this one, then :attr:`episode_starts` if it has them."""
         return (self,) if self.episode_starts is None else (self, self.episode_starts)
+
+    def select(self, idx: th.Tensor) -> "SequenceBatch":
+        """
+        The windows ``idx`` of this batch (its own windows, not :attr:`episode_starts`, which the selection drops), each
+        with all its parts: burn-in, trained steps, stored start state, weight and index.
+
+        :param idx: Window positions, a ``long`` tensor ``[K]``.
+        :return: A batch of ``K`` windows.
+        """
+
+        def take(x: th.Tensor | TensorDict | None) -> Any:
+            if x is None:
+                return None
+            return {key: value[idx] for key, value in x.items()} if isinstance(x, dict) else x[idx]
+
+        return self._replace(
+            burn_in_observations=take(self.burn_in_observations),
+            burn_in_lengths=None if self.burn_in_lengths is None else self.burn_in_lengths[idx.cpu()],
+            observations=take(self.observations),
+            actions=take(self.actions),
+            rewards=take(self.rewards),
+            dones=take(self.dones),
+            mask=take(self.mask),
+            start_states=None if self.start_states is None else (self.start_states[0][:, idx], self.start_states[1][:, idx]),
+            weights=take(self.weights),
+            indices=None if self.indices is None else self.indices[idx.cpu().numpy()],
+            episode_starts=None,
+        )
 
     def loss_weights(self) -> th.Tensor:
         """The weight of each trained step's TD loss, ``[B, L]``: its window's :attr:`weights` times the step's
