@@ -948,6 +948,18 @@ SINCE_PRIORITIZED: tuple[Algo, ...] = (
             "episode_start_head_scale": 0.3,
         },
     ),
+    ADRQN_LONG_RECENT_AUTO_MEAN.variant(
+        "adrqn_long_recent_auto_tail_mean",
+        "`adrqn_long_recent_auto_mean` with the steps 10-31 of each 32-step start window weighed by 0.45 and its "
+        "first 10 steps as before (`episode_start_weight_scale=0.45, episode_start_head_scale=1 / 0.45`): the other "
+        "half of a two-by-two with `adrqn_long_recent_auto_half_mean` (both parts 0.45) and "
+        "`adrqn_long_recent_auto_head_mean` (the first 10 steps 0.3); previous action through `PrevActionWrapper`",
+        replay_buffer_kwargs={
+            **ADRQN_LONG_RECENT_AUTO_MEAN.kwargs["replay_buffer_kwargs"],
+            "episode_start_weight_scale": 0.45,
+            "episode_start_head_scale": 1 / 0.45,
+        },
+    ),
     ADRQN_DEFAULTS.variant(
         "adrqn_long_starts5_mean",
         "`adrqn_long_starts25_mean` with a twentieth of each batch from episode starts throughout (`replay_buffer_kwargs="
