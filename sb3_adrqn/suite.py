@@ -1416,15 +1416,38 @@ def versions() -> dict[str, str]:
 
 
 def machine() -> dict[str, Any]:
-    """The machine a run or report was made on (no host name)."""
+    """
+    The machine a run or report was made on (no host name). A seeded run repeats bit for bit on one machine, not on
+    another CPU: the CPU model and the vector instructions torch's kernels use (``cpu_capability``) say which runs can.
+    """
     import torch as th
 
     return {
         "platform": platform.platform(),
         "processor": platform.processor() or platform.machine(),
+        "cpu_model": cpu_model(),
+        "cpu_capability": th.backends.cpu.get_cpu_capability(),
         "cpu_count": os.cpu_count(),
         "torch_threads": th.get_num_threads(),
     }
+
+
+def _cpu_text(mach: dict[str, Any]) -> str:
+    """`` (model, kernels)`` of a recorded :func:`machine`, or nothing where it predates them."""
+    known = [mach[key] for key in ("cpu_model", "cpu_capability") if mach.get(key)]
+    return f" ({', '.join(known)})" if known else ""
+
+
+def cpu_model(cpuinfo: str | Path = "/proc/cpuinfo") -> str:
+    """The CPU's model name (Linux's ``/proc/cpuinfo``), else ``platform.processor()`` or ``"unknown"``."""
+    try:
+        for line in Path(cpuinfo).read_text().splitlines():
+            key, _, value = line.partition(":")
+            if key.strip() == "model name" and value.strip():
+                return value.strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
 
 
 def run_dir(output: str | Path, task: str, algo: str, seed: int) -> Path:
@@ -2343,7 +2366,8 @@ def report(
     )
     date = manifest.get("finished_at") or manifest.get("started_at") or "?"
     lines += [
-        f"Machine: {mach.get('processor')}, {mach.get('cpu_count')} CPU cores, {speed_note}one Ray task (1 CPU) and "
+        f"Machine: {mach.get('processor')}{_cpu_text(mach)}, {mach.get('cpu_count')} CPU cores, {speed_note}one Ray "
+        "task (1 CPU) and "
         f"one torch thread per run, device `{manifest.get('device', 'cpu')}`. Date: {date}. "
         f"Versions: {', '.join(f'{k} {v}' for k, v in (manifest.get('versions') or versions()).items())}.",
         "",

@@ -159,6 +159,7 @@ def test_runner_writes_skips_finished_and_redoes_half_written_runs(tmp_path, loc
         assert [p["timesteps"] for p in result["curve"]] == list(range(20, steps + 1, 20))  # every 0.004 * 5000 steps
         assert len(result["final"]["returns"]) == 2 and result["steps_per_second"] > 0
         assert result["versions"]["stable_baselines3"] and result["machine"]["cpu_count"]
+        assert result["machine"]["cpu_model"] and result["machine"]["cpu_capability"]  # which CPUs repeat the run
         done = json.loads((folder / "done.json").read_text())
         assert done["config"]["budget"] == 200 and done["result"]["final_score"] == result["final_score"]
         assert len((folder / "curve.csv").read_text().splitlines()) == len(result["curve"]) + 1
@@ -197,6 +198,7 @@ def test_runner_writes_skips_finished_and_redoes_half_written_runs(tmp_path, loc
     assert text.startswith("# Results\n\nkept\n") and text.endswith("after\n") and "\nold\n" not in text
     section = text[text.index("<!-- suite -->") : text.index("<!-- /suite -->")]
     assert "pytest tiny" in section and "--report-only" in section and f"{os.cpu_count()} CPU cores" in section
+    assert f"({suite.cpu_model()}, " in section  # the CPU the runs were made on (seeds repeat on the same one)
     assert "| adrqn | 1 |" in section and "| dqn | 1 |" in section and "### FlickerCartPole-v1" in section
     assert "Missing runs: none." in section
     for name in ("suite_curves_FlickerCartPole-v1.png", "suite_iqm.png", "suite_profile.png"):
@@ -715,3 +717,15 @@ def test_tmaze_gaps_script_probes_the_greedy_values(capsys, monkeypatch):
     with pytest.raises(SystemExit):
         module.main()
     assert "--corridor-length must be >= 1" in capsys.readouterr().err
+
+
+def test_cpu_model_reads_cpuinfo_and_falls_back(tmp_path, monkeypatch):
+    info = tmp_path / "cpuinfo"
+    info.write_text("processor\t: 0\nvendor_id\t: AuthenticAMD\nmodel name\t: AMD EPYC 9654\nflags\t\t: avx2\n")
+    assert suite.cpu_model(info) == "AMD EPYC 9654"
+    monkeypatch.setattr(suite.platform, "processor", lambda: "arm")
+    assert suite.cpu_model(tmp_path / "missing") == "arm"
+    info.write_text("processor\t: 0\nmodel name\t:\n")
+    assert suite.cpu_model(info) == "arm"
+    monkeypatch.setattr(suite.platform, "processor", lambda: "")
+    assert suite.cpu_model(tmp_path / "missing") == "unknown"
