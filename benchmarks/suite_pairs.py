@@ -8,8 +8,9 @@ intervals) and prints one markdown row per pair:
     python benchmarks/suite_pairs.py --output benchmarks/results/suite-ln-2026-12-15 \
         adrqn_ln:adrqn adrqn_ln:adrqn@CartPoleNoVel-v1,FlickerCartPole-v1
 
-Runs are scored by their final evaluation, or with ``--score early`` by the mean of their greedy curve evaluations in
-the first 60% of the budget (``suite.run_score``): how soon they learn.
+Runs are scored by their final evaluation, with ``--score early`` by the mean of their greedy curve evaluations in
+the first 60% of the budget (how soon they learn), or with ``--score late`` by the mean of the final evaluation and
+the curve evaluations in the last 20% (what they hold at the end, less the noise of one moment; ``suite.run_score``).
 """
 
 import argparse
@@ -26,7 +27,7 @@ def main() -> None:
         "--score",
         choices=suite.RUN_SCORES,
         default="final",
-        help="what a run is scored by: its final evaluation (default) or its early curve (suite.run_score)",
+        help="what a run is scored by: its final evaluation (default), its early curve or its late one (suite.run_score)",
     )
     parser.add_argument("pairs", nargs="+", help="X:Y for P(X > Y), optionally @task1,task2 (default: every task of both)")
     args = parser.parse_args()

@@ -1860,10 +1860,13 @@ class Aggregate:
 
 
 #: What :func:`probability_of_improvement` scores a run by (:func:`run_score`).
-RUN_SCORES = ("final", "early")
+RUN_SCORES = ("final", "early", "late")
 #: ``"early"`` scores the greedy curve evaluations in this first share of a run's budget: 30k of CartPole's 50k steps,
 #: the mark of the issue's "first evaluation at 500 by 30k".
 EARLY_FRACTION = 0.6
+#: ``"late"`` scores the final evaluation with the greedy curve evaluations in this last share of the budget: 40k, 45k
+#: and 50k of CartPole's 50k steps, so that a run that peaks or dips at its very end is not scored by that moment alone.
+LATE_FRACTION = 0.2
 
 
 def run_score(run: dict[str, Any], score: str = "final") -> float:
@@ -1873,11 +1876,17 @@ def run_score(run: dict[str, Any], score: str = "final") -> float:
     :param run: A result of :func:`load_runs`.
     :param score: ``"final"``: the final evaluation (the suite's score); ``"early"``: the mean of the greedy curve
         evaluations in the first :data:`EARLY_FRACTION` of the budget, which tells how soon a run learns (an area
-        under the start of its learning curve).
+        under the start of its learning curve); ``"late"``: the mean of the final evaluation and the curve
+        evaluations in the last :data:`LATE_FRACTION` of the budget, each one value, which tells what a run holds at
+        the end with less of the noise of one moment (flickering CartPole's curves swing by hundreds between
+        neighbouring evaluations).
     :return: The score.
     """
     if score == "final":
         return float(run["final_score"])
+    if score == "late":
+        start = (1.0 - LATE_FRACTION) * run["budget"]
+        return float(np.mean([run["final_score"], *(p["score"] for p in run["curve"] if p["timesteps"] >= start)]))
     if score == "early":
         points = [p["score"] for p in run["curve"] if p["timesteps"] <= EARLY_FRACTION * run["budget"]]
         if not points:

@@ -347,6 +347,32 @@ def test_early_score_is_the_mean_of_the_first_evaluations():
         suite.run_score({**late[0], "curve": [{"timesteps": 40_000, "score": 1.0}]}, "early")
 
 
+def test_late_score_is_the_mean_of_the_final_and_the_last_evaluations():
+    # "late": the final evaluation and the curve evaluations in the last 20% of the budget (40k, 45k, 50k of 50k), one
+    # value each: a run that dips at its very end is not scored by that moment alone.
+    def run(algo, seed, scores, final):
+        curve = [{"timesteps": 5000 * (i + 1), "score": v} for i, v in enumerate(scores)]
+        return {
+            "task": "FlickerCartPole-v1",
+            "algo": algo,
+            "seed": seed,
+            "budget": 50_000,
+            "curve": curve,
+            "final_score": final,
+        }
+
+    dips = [run("adrqn_phase64", s, [100] * 7 + [500, 500, 500], 100.0) for s in range(3)]
+    peaks = [run("adrqn", s, [100] * 9 + [500], 400.0) for s in range(3)]
+    assert suite.run_score(dips[0], "late") == pytest.approx((100 + 3 * 500) / 4)  # 35k and earlier left out
+    assert suite.run_score(peaks[0], "late") == pytest.approx((400 + 100 + 100 + 500) / 4)
+    assert suite.run_score(run("adrqn", 0, [], 250.0), "late") == 250.0  # no curve: the final alone
+    randoms = {"FlickerCartPole-v1": 0.0}
+    pair = [("adrqn_phase64", "adrqn")]
+    assert suite.probability_of_improvement(dips + peaks, randoms, pair, 50)["adrqn_phase64>adrqn"]["point"] == 0.0
+    late = suite.probability_of_improvement(dips + peaks, randoms, pair, 50, score="late")
+    assert late["adrqn_phase64>adrqn"]["point"] == 1.0
+
+
 def test_aggregate_uses_the_seeds_common_to_the_compared_algorithms():
     a, b = "FlickerCartPole-v1", "CartPoleNoVel-v1"
     runs = _synthetic_runs({"adrqn": {a: [0.1, 0.2, 0.3], b: [0.4, 0.5]}, "dqn": {a: [0.0, 0.0], b: [0.0, 0.0, 0.0]}})
