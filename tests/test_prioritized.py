@@ -465,24 +465,36 @@ def test_episode_start_weight_scale_is_checked_reaches_the_buffer_and_a_loaded_o
             PrioritizedSequenceReplayBuffer(100, *space, episode_start_fraction=0.5, episode_start_weight_scale=bad)
     with pytest.raises(ValueError, match=r"episode_start_weight_scale=0.5 scales .* episode_start_fraction is 0"):
         PrioritizedSequenceReplayBuffer(100, *space, episode_start_weight_scale=0.5)
-    env = make_flicker_env("CartPole-v1", seed=0)
-    kwargs = dict(FAST, policy_kwargs=SMALL, sequence_length=8, prioritized=True, seed=0)
     starts = dict(episode_start_fraction=0.5, episode_start_weight_scale=0.5)
+    reaches_loaded_buffers(tmp_path, "episode_start_weight_scale", starts, sequence_length=8)
+
+
+def reaches_loaded_buffers(tmp_path, setting, starts, trained=lambda model: None, **model_kwargs):
+    """
+    A prioritised model given ``replay_buffer_kwargs=starts`` has ``starts[setting]`` on its buffer, ``trained(model)``
+    checks it after 300 steps; a model without the setting loads that buffer with 1, one with it loads the buffer
+    saved without the attribute (an older file) with the setting; with uniform replay the setting is refused by name.
+    """
+    env = make_flicker_env("CartPole-v1", seed=0)
+    kwargs = dict(FAST, policy_kwargs=SMALL, prioritized=True, seed=0, **model_kwargs)
     model = ADRQN("MlpLstmPolicy", env, replay_buffer_kwargs=starts, **kwargs)
-    assert model.replay_buffer.episode_start_weight_scale == 0.5
+    assert getattr(model.replay_buffer, setting) == starts[setting]
     model.learn(300)
+    trained(model)
     model.save_replay_buffer(tmp := tmp_path / "buffer")
     # How start windows are weighed is the loading model's setting; a buffer saved before the setting loads with it.
-    default = ADRQN("MlpLstmPolicy", env, replay_buffer_kwargs=dict(episode_start_fraction=0.5), **kwargs)
+    without = {key: value for key, value in starts.items() if key != setting}
+    default = ADRQN("MlpLstmPolicy", env, replay_buffer_kwargs=without, **kwargs)
     default.load_replay_buffer(tmp)
-    assert default.replay_buffer.episode_start_weight_scale == 1.0
-    del vars(model.replay_buffer)["episode_start_weight_scale"]
+    assert getattr(default.replay_buffer, setting) == 1.0
+    del vars(model.replay_buffer)[setting]
     model.save_replay_buffer(tmp)
     again = ADRQN("MlpLstmPolicy", env, replay_buffer_kwargs=starts, **kwargs)
     again.load_replay_buffer(tmp)
-    assert again.replay_buffer.episode_start_weight_scale == 0.5
-    with pytest.raises(ValueError, match=r"episode_start_weight_scale'\] weighs .* needs prioritized=True"):
+    assert getattr(again.replay_buffer, setting) == starts[setting]
+    with pytest.raises(ValueError, match=rf"{setting}'\] weighs .* needs prioritized=True"):
         ADRQN("MlpLstmPolicy", env, replay_buffer_kwargs=starts, **dict(kwargs, prioritized=False))
+    return default
 
 
 def test_episode_start_head_scale_weighs_only_the_first_steps_of_the_longer_start_windows():
@@ -527,23 +539,10 @@ def test_episode_start_head_scale_is_checked_reaches_the_buffer_and_a_loaded_one
                 100, *space, **dict(longer, episode_start_length=same), episode_start_head_scale=0.5
             )
     assert PrioritizedSequenceReplayBuffer(100, *space, **longer).episode_start_head_scale == 1.0
-    env = make_flicker_env("CartPole-v1", seed=0)
-    kwargs = dict(FAST, policy_kwargs=SMALL, sequence_length=4, prioritized=True, seed=0)
     starts = dict(episode_start_fraction=0.5, episode_start_length=12, episode_start_head_scale=0.5)
-    model = ADRQN("MlpLstmPolicy", env, replay_buffer_kwargs=starts, **kwargs)
-    assert model.replay_buffer.episode_start_head_scale == 0.5
-    model.learn(300)
-    assert model.replay_buffer.sample(8, beta=1.0).episode_starts.step_weights.tolist() == [0.5] * 4 + [1.0] * 8
-    model.save_replay_buffer(tmp := tmp_path / "buffer")
-    # How start windows are weighed is the loading model's setting; a buffer saved before the setting loads with it.
-    default = ADRQN("MlpLstmPolicy", env, replay_buffer_kwargs=dict(starts, episode_start_head_scale=1.0), **kwargs)
-    default.load_replay_buffer(tmp)
-    assert default.replay_buffer.episode_start_head_scale == 1.0
+
+    def trained(model):
+        assert model.replay_buffer.sample(8, beta=1.0).episode_starts.step_weights.tolist() == [0.5] * 4 + [1.0] * 8
+
+    default = reaches_loaded_buffers(tmp_path, "episode_start_head_scale", starts, trained, sequence_length=4)
     assert default.replay_buffer.sample(8, beta=1.0).episode_starts.step_weights is None
-    del vars(model.replay_buffer)["episode_start_head_scale"]
-    model.save_replay_buffer(tmp)
-    again = ADRQN("MlpLstmPolicy", env, replay_buffer_kwargs=starts, **kwargs)
-    again.load_replay_buffer(tmp)
-    assert again.replay_buffer.episode_start_head_scale == 0.5
-    with pytest.raises(ValueError, match=r"episode_start_head_scale'\] weighs .* needs prioritized=True"):
-        ADRQN("MlpLstmPolicy", env, replay_buffer_kwargs=starts, **dict(kwargs, prioritized=False))
