@@ -4,10 +4,13 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
+from envs import TinyImageEnv
 from gymnasium import spaces
 
 from sb3_adrqn import ADRQN
 from sb3_adrqn.adrqn.policies import (
+    IMAGE_SIZES,
+    VECTOR_SIZES,
     CnnLstmPolicy,
     MlpLstmPolicy,
     MultiInputLstmPolicy,
@@ -131,7 +134,16 @@ def test_network_sizes_default_by_observation_type(tmp_path):
         (CnnLstmPolicy, frames, {}, (512, 512)),  # the paper's network
         # any image space is an image (a MinAtar frame with a small CNN too), and a PaperCNN extractor means one
         (CnnLstmPolicy, small, dict(features_extractor_kwargs=dict(conv_layers=[(4, 3, 1)])), (512, 512)),
-        (MultiInputLstmPolicy, image_dict, {}, (512, 512)),
+        (MultiInputLstmPolicy, image_dict, {}, (512, 512)),  # CombinedExtractor convolves the image
+        # images that MlpLstmPolicy flattens (MinAtar's frames) get the small sizes, large or small frames alike
+        (MlpLstmPolicy, small, {}, (64, 16)),
+        (MlpLstmPolicy, frames, {}, (64, 16)),
+        (
+            MlpLstmPolicy,
+            small,
+            dict(features_extractor_class=PaperCNN, features_extractor_kwargs=dict(conv_layers=[(4, 3, 1)])),
+            (512, 512),
+        ),
         (MlpLstmPolicy, VEC, dict(lstm_hidden_size=24), (24, 16)),  # explicit sizes win, each on its own
         (MlpLstmPolicy, VEC, dict(action_embedding_dim=4), (64, 4)),
     ]
@@ -147,6 +159,35 @@ def test_network_sizes_default_by_observation_type(tmp_path):
     model.save(tmp_path / "m.zip")
     loaded = ADRQN.load(tmp_path / "m.zip")
     assert (loaded.policy.lstm_hidden_size, loaded.policy.action_embedding_dim) == (64, 16)
+
+
+@pytest.mark.parametrize("image", [False, True])
+def test_the_model_writes_its_network_sizes_and_older_files_load_with_the_sizes_of_their_time(tmp_path, image):
+    """
+    A new model writes the resolved sizes into the ``policy_kwargs`` it saves. A file saved before (no sizes in its
+    ``policy_kwargs``) loads with the rule it was trained under: 512/512 for flattened images then, 64/16 for
+    vectors; its predictions are the saved model's.
+    """
+    from sb3_adrqn.envs import make_flicker_env
+
+    env = TinyImageEnv() if image else make_flicker_env("CartPole-v1")
+    model = ADRQN("MlpLstmPolicy", env, buffer_size=100, seed=0)
+    assert {k: model.policy_kwargs[k] for k in ("lstm_hidden_size", "action_embedding_dim")} == dict(VECTOR_SIZES)
+    assert model.policy.q_net.lstm.hidden_size == 64
+    old_sizes = dict(IMAGE_SIZES if image else VECTOR_SIZES)
+    older = ADRQN("MlpLstmPolicy", env, buffer_size=100, seed=0, policy_kwargs=old_sizes)
+    for key in old_sizes:  # as a file of an earlier version holds them: left out
+        del older.policy_kwargs[key]
+    older.save(tmp_path / "older.zip")
+    loaded = ADRQN.load(tmp_path / "older.zip")
+    assert (loaded.policy.lstm_hidden_size, loaded.policy.action_embedding_dim) == tuple(old_sizes.values())
+    loaded.observation_space.seed(0)
+    obs = {key: np.stack([part.sample()]) for key, part in loaded.observation_space.spaces.items()}
+    expected, _ = older.predict(obs, deterministic=True)
+    got, _ = loaded.predict(obs, deterministic=True)
+    assert np.array_equal(expected, got)
+    for p, q in zip(older.policy.parameters(), loaded.policy.parameters(), strict=True):
+        assert th.equal(p, q)
 
 
 def test_multi_input_policy():

@@ -36,6 +36,8 @@ from sb3_adrqn.adrqn.policies import (
     RecurrentDQNPolicy,
     RecurrentQNetwork,
     default_layer_norm,
+    default_network_sizes,
+    network_sizes_of_older_files,
 )
 from sb3_adrqn.checks import check_fraction, check_integer
 from sb3_adrqn.common import buffer_file
@@ -386,11 +388,14 @@ class ADRQN(DQN):
             device=device,
             _init_setup_model=False,
         )
-        if getattr(self, "observation_space", None) is not None and "layer_norm" not in self.policy_kwargs:
+        if getattr(self, "observation_space", None) is not None:
             # Resolved here, into the policy_kwargs the model saves, not in the policy: a file saved before DDRQN's
-            # layer-norm default has no such key and loads with the policy's own default (off), as it was trained.
+            # layer-norm default has no such key and loads with the policy's own default (off), and one saved before
+            # the sizes were written here gets the sizes of its time (_setup_model), as it was trained.
             extractor = self.policy_kwargs.get("features_extractor_class", _default_extractor_class(self.policy_class))
-            self.policy_kwargs["layer_norm"] = default_layer_norm(self.observation_space, extractor, action_input)
+            if "layer_norm" not in self.policy_kwargs:
+                self.policy_kwargs["layer_norm"] = default_layer_norm(self.observation_space, extractor, action_input)
+            self._resolve_network_sizes(default_network_sizes(self.observation_space, extractor))
         self.sequence_length = int(sequence_length)
         self.loss = loss
         self.double_q = bool(double_q)
@@ -417,7 +422,17 @@ class ADRQN(DQN):
         if _init_setup_model:
             self._setup_model()
 
+    def _resolve_network_sizes(self, sizes: dict[str, int]) -> None:
+        """Write ``sizes`` into ``policy_kwargs`` where they leave ``lstm_hidden_size``/``action_embedding_dim`` out."""
+        missing = {key: value for key, value in sizes.items() if self.policy_kwargs.get(key) is None}
+        if missing:
+            self.policy_kwargs = {**self.policy_kwargs, **missing}
+
     def _setup_model(self) -> None:
+        # A new model has its sizes from __init__; a file saved before they were written there gets the rule of its
+        # time (flattened images had the image sizes then).
+        extractor = self.policy_kwargs.get("features_extractor_class", _default_extractor_class(self.policy_class))
+        self._resolve_network_sizes(network_sizes_of_older_files(self.observation_space, extractor))
         if self.replay_buffer_class is None:
             self.replay_buffer_class = PrioritizedSequenceReplayBuffer if self.prioritized else RecurrentSequenceReplayBuffer
         if not issubclass(self.replay_buffer_class, RecurrentSequenceReplayBuffer):

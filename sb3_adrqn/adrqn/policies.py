@@ -40,8 +40,9 @@ StreamFeatures = tuple[th.Tensor, ...]
 ACTION_INPUTS: tuple[str, ...] = ("coupled", "decoupled", "none")
 
 #: Network sizes that ``lstm_hidden_size=None`` / ``action_embedding_dim=None`` resolve to: the paper's 512/512 for
-#: image observations (they balance the 3136 convolutional features), small ones for vector observations, where the
-#: paper's sizes train at a tenth of the speed and no better (docs/adrqn.md, "Parameters").
+#: convolutional networks on images (they balance the 3136 convolutional features), small ones for vector
+#: observations and flattened images, where the paper's sizes train at a tenth of the speed and no better
+#: (docs/adrqn.md, "Parameters").
 IMAGE_SIZES = dict(lstm_hidden_size=512, action_embedding_dim=512)
 VECTOR_SIZES = dict(lstm_hidden_size=64, action_embedding_dim=16)
 
@@ -57,12 +58,16 @@ def uses_image_network(
     observation_space: spaces.Space, features_extractor_class: type[BaseFeaturesExtractor] | None = None
 ) -> bool:
     """
-    Whether a network for ``observation_space`` gets the image defaults: the observations hold an image or the
-    extractor is convolutional (:class:`PaperCNN`, ``CnnLstmPolicy``).
+    Whether a network for ``observation_space`` gets the image defaults: its extractor is convolutional
+    (:class:`PaperCNN`, ``CnnLstmPolicy``), or the observations hold an image that the extractor does not flatten
+    (``MultiInputLstmPolicy``'s ``CombinedExtractor`` convolves it; an unknown extractor is taken to). Images that
+    ``MlpLstmPolicy``'s ``FlattenExtractor`` flattens (MinAtar's 10×10 frames) get the vector defaults.
     """
-    return has_image_observations(observation_space) or (
-        features_extractor_class is not None and issubclass(features_extractor_class, PaperCNN)
-    )
+    if features_extractor_class is not None and issubclass(features_extractor_class, PaperCNN):
+        return True
+    if features_extractor_class is not None and issubclass(features_extractor_class, FlattenExtractor):
+        return False
+    return has_image_observations(observation_space)
 
 
 def default_network_sizes(
@@ -75,6 +80,23 @@ def default_network_sizes(
     return dict(IMAGE_SIZES if uses_image_network(observation_space, features_extractor_class) else VECTOR_SIZES)
 
 
+def network_sizes_of_older_files(
+    observation_space: spaces.Space, features_extractor_class: type[BaseFeaturesExtractor] | None = None
+) -> dict[str, int]:
+    """
+    What ``None`` resolved to for the files saved before the model wrote its sizes into ``policy_kwargs``: the image
+    sizes for any image observation, flattened or not (and for a :class:`PaperCNN`), else the vector sizes.
+    """
+    return dict(IMAGE_SIZES if _sees_images(observation_space, features_extractor_class) else VECTOR_SIZES)
+
+
+def _sees_images(observation_space: spaces.Space, features_extractor_class: type[BaseFeaturesExtractor] | None = None) -> bool:
+    """Whether the observations hold an image (flattened or not) or the extractor is a :class:`PaperCNN`."""
+    return has_image_observations(observation_space) or (
+        features_extractor_class is not None and issubclass(features_extractor_class, PaperCNN)
+    )
+
+
 def default_layer_norm(
     observation_space: spaces.Space,
     features_extractor_class: type[BaseFeaturesExtractor] | None = None,
@@ -84,10 +106,10 @@ def default_layer_norm(
     The ``layer_norm`` that :class:`~sb3_adrqn.ADRQN` gives a policy when ``policy_kwargs`` leaves it out: on for
     DDRQN's network (``action_input="decoupled"``) with vector observations, where the POMDP suite measured it better
     on all three tasks (P(with > without) = 0.81 [0.64, 0.96]); off for ADRQN's network (0.52 [0.37, 0.66] over the
-    three tasks) and DRQN's (0.18 [0.00, 0.40] on the CartPole tasks), and for image networks (the paper's network;
-    unmeasured there). docs/results.md, "Layer normalisation as a default?".
+    three tasks) and DRQN's (0.18 [0.00, 0.40] on the CartPole tasks), and for image observations, flattened or not
+    (unmeasured there). docs/results.md, "Layer normalisation as a default?".
     """
-    return action_input == "decoupled" and not uses_image_network(observation_space, features_extractor_class)
+    return action_input == "decoupled" and not _sees_images(observation_space, features_extractor_class)
 
 
 class RecurrentQNetwork(BaseModel):
@@ -667,11 +689,13 @@ class RecurrentDQNPolicy(BasePolicy):
     :param normalize_images: Whether to divide images by 255.
     :param optimizer_class: Optimizer, ``th.optim.Adam`` by default.
     :param optimizer_kwargs: Extra optimizer keyword arguments (not the learning rate).
-    :param lstm_hidden_size: LSTM units (512 in the paper). ``None`` (default): 512 for image observations,
-        64 for vector ones (:func:`default_network_sizes`); the resolved number is what the model saves.
+    :param lstm_hidden_size: LSTM units (512 in the paper). ``None`` (default): 512 for a convolutional network on
+        images, 64 for vector observations and flattened images (:func:`default_network_sizes`); the resolved number
+        is what the model saves.
     :param n_lstm_layers: Stacked LSTM layers.
     :param action_embedding_dim: Units of the dense embedding of the one-hot previous action (512 in the paper).
-        ``None`` (default): 512 for image observations, 16 for vector ones.
+        ``None`` (default): 512 for a convolutional network on images, 16 for vector observations and flattened
+        images.
     :param action_input: ``"coupled"`` (ADRQN, default), ``"decoupled"`` (DDRQN) or ``"none"`` (DRQN).
     :param action_lstm_hidden_size: Units of the action LSTM of the decoupled variant (default: ``lstm_hidden_size``).
     :param dueling: Dueling Q head (value and advantage streams after the LSTM); off by default (the paper's head).
