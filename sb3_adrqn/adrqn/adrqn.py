@@ -392,7 +392,7 @@ class ADRQN(DQN):
             # Resolved here, into the policy_kwargs the model saves, not in the policy: a file saved before DDRQN's
             # layer-norm default has no such key and loads with the policy's own default (off), and one saved before
             # the sizes were written here gets the sizes of its time (_setup_model), as it was trained.
-            extractor = self.policy_kwargs.get("features_extractor_class", _default_extractor_class(self.policy_class))
+            extractor = self._features_extractor_class()
             if "layer_norm" not in self.policy_kwargs:
                 self.policy_kwargs["layer_norm"] = default_layer_norm(self.observation_space, extractor, action_input)
             self._resolve_network_sizes(default_network_sizes(self.observation_space, extractor))
@@ -422,17 +422,18 @@ class ADRQN(DQN):
         if _init_setup_model:
             self._setup_model()
 
+    def _features_extractor_class(self) -> type | None:
+        """The extractor class the policy gets: the one in ``policy_kwargs``, else the policy class's default."""
+        return self.policy_kwargs.get("features_extractor_class", _default_extractor_class(self.policy_class))
+
     def _resolve_network_sizes(self, sizes: dict[str, int]) -> None:
         """Write ``sizes`` into ``policy_kwargs`` where they leave ``lstm_hidden_size``/``action_embedding_dim`` out."""
-        missing = {key: value for key, value in sizes.items() if self.policy_kwargs.get(key) is None}
-        if missing:
-            self.policy_kwargs = {**self.policy_kwargs, **missing}
+        self.policy_kwargs.update({key: value for key, value in sizes.items() if self.policy_kwargs.get(key) is None})
 
     def _setup_model(self) -> None:
         # A new model has its sizes from __init__; a file saved before they were written there gets the rule of its
         # time (flattened images had the image sizes then).
-        extractor = self.policy_kwargs.get("features_extractor_class", _default_extractor_class(self.policy_class))
-        self._resolve_network_sizes(network_sizes_of_older_files(self.observation_space, extractor))
+        self._resolve_network_sizes(network_sizes_of_older_files(self.observation_space, self._features_extractor_class()))
         if self.replay_buffer_class is None:
             self.replay_buffer_class = PrioritizedSequenceReplayBuffer if self.prioritized else RecurrentSequenceReplayBuffer
         if not issubclass(self.replay_buffer_class, RecurrentSequenceReplayBuffer):

@@ -63,11 +63,9 @@ def uses_image_network(
     (``MultiInputLstmPolicy``'s ``CombinedExtractor`` convolves it; an unknown extractor is taken to). Images that
     ``MlpLstmPolicy``'s ``FlattenExtractor`` flattens (MinAtar's 10×10 frames) get the vector defaults.
     """
-    if features_extractor_class is not None and issubclass(features_extractor_class, PaperCNN):
-        return True
     if features_extractor_class is not None and issubclass(features_extractor_class, FlattenExtractor):
         return False
-    return has_image_observations(observation_space)
+    return _sees_images(observation_space, features_extractor_class)
 
 
 def default_network_sizes(
